@@ -1,0 +1,111 @@
+"""Exact optima by breadth-first search, with the very dynamics the environments and learners use."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from deepcq.envs.dynamics import joint_step
+from deepcq.envs.game import Game
+
+#: Joint searches larger than this many joint positions are refused (memory and time).
+MAX_JOINT_STATES = 50_000_000
+
+
+@njit(cache=True)
+def _bfs_joint(nbr, cell_rc, goals, target, rewards, starts, n_cells):
+    n = starts.shape[0]
+    total = n_cells**n
+    dist = np.full(total, -1, dtype=np.int32)
+    queue = np.empty(total, dtype=np.int64)
+
+    def encode(p):
+        code = 0
+        for i in range(n - 1, -1, -1):
+            code = code * n_cells + p[i]
+        return code
+
+    start_code = encode(starts)
+    dist[start_code] = 0
+    queue[0] = start_code
+    head, tail = 0, 1
+    pos = np.empty(n, dtype=np.int64)
+    active = np.empty(n, dtype=np.bool_)
+    actions = np.empty(n, dtype=np.int64)
+    new_pos = np.empty(n, dtype=np.int64)
+    reward = np.empty(n, dtype=np.float64)
+    collided = np.empty(n, dtype=np.bool_)
+    n_joint = 4**n
+    while head < tail:
+        code = queue[head]
+        head += 1
+        d = dist[code]
+        for ja in range(n_joint):
+            c = code
+            for i in range(n):
+                pos[i] = c % n_cells
+                c //= n_cells
+                active[i] = pos[i] != goals[i]
+            a = ja
+            for i in range(n):
+                actions[i] = a % 4
+                a //= 4
+            done = joint_step(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, reward, collided)
+            if done:
+                return d + 1
+            nc = encode(pos)
+            if dist[nc] < 0:
+                dist[nc] = d + 1
+                queue[tail] = nc
+                tail += 1
+    return -1
+
+
+def min_joint_steps(game: Game) -> int:
+    """Fewest joint steps until the episode ends, over all joint action sequences (-1: unreachable)."""
+    if game.random_placement:
+        raise ValueError(f"game {game.name!r} places agents at random; min_joint_steps needs fixed starts")
+    size = game.n_cells ** game.n_agents
+    if size > MAX_JOINT_STATES:
+        raise ValueError(
+            f"joint search over {game.n_cells}^{game.n_agents} = {size:,} positions exceeds {MAX_JOINT_STATES:,}; "
+            "use lower_bound_steps"
+        )
+    return int(_bfs_joint(game.nbr, game.cell_rc, game.goals, game.target, game.rewards, game.starts, game.n_cells))
+
+
+def distances_from(game: Game, cell: int) -> np.ndarray:
+    """Single-agent move distances from ``cell`` to every cell (walls only; -1 unreachable)."""
+    dist = np.full(game.n_cells, -1, dtype=np.int64)
+    dist[cell] = 0
+    frontier = [cell]
+    while frontier:
+        nxt = []
+        for c in frontier:
+            for a in range(4):
+                m = game.nbr[c, a]
+                if dist[m] < 0:
+                    dist[m] = dist[c] + 1
+                    nxt.append(m)
+        frontier = nxt
+    return dist
+
+
+def single_agent_steps(game: Game) -> list[int]:
+    """Each agent's shortest path length when alone (pursuit: steps until it touches the target)."""
+    out = []
+    for k in range(game.n_agents):
+        d = distances_from(game, int(game.starts[k]))
+        if game.kind == "maze":
+            out.append(int(d[game.goals[k]]))
+        else:
+            t = game.target
+            adj = [int(game.nbr[t, a]) for a in range(4) if game.nbr[t, a] != t]
+            reach = [int(d[c]) for c in adj if d[c] >= 0]
+            out.append(min(reach) if reach else -1)
+    return out
+
+
+def lower_bound_steps(game: Game) -> int:
+    """The largest single-agent shortest path: a lower bound on the joint optimum."""
+    return max(single_agent_steps(game))

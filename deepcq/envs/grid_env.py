@@ -1,0 +1,243 @@
+"""One PettingZoo ``ParallelEnv`` for every game: mazes and pursuit differ only in their ``Game`` data.
+
+The environment holds no rules of its own: every step is one call of
+:func:`deepcq.envs.dynamics.joint_step` on the game's arrays, so it cannot drift from the solver
+or the learners.  It adds only the PettingZoo bookkeeping (agent names, finished agents leaving
+``self.agents``, truncation), seeding, and rendering.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from deepcq.envs.dynamics import joint_step
+from deepcq.envs.game import Game
+
+RENDER_MODES = ("ansi", "rgb_array")
+#: Pixels per cell side in ``rgb_array`` renders.
+CELL_PX = 16
+_COLOURS = np.array(
+    [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75),
+     (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)], dtype=np.uint8,
+)
+
+
+def agent_names(n: int) -> list[str]:
+    """PettingZoo names of ``n`` agents: ``agent_1`` .. ``agent_n`` (1-based, like the layouts' digits)."""
+    return [f"agent_{i + 1}" for i in range(n)]
+
+
+class GridParallelEnv(ParallelEnv):
+    """A game as a PettingZoo parallel environment.
+
+    Observations are the agents' local states (BEHAVIOUR.md 1), ``state()`` the joint state.
+    ``infos[agent]`` holds ``positions`` (``[n_agents, 2]`` array of every agent's ``(row, col)``,
+    in ``possible_agents`` order; arrays rather than dicts so torchrl can stack them),
+    ``collided`` (this agent took the collision penalty this step) and, for pursuit, ``target``.
+    Maze agents that reach their goal are terminated and leave ``self.agents``; the episode ends
+    when all are done, or is truncated for all remaining agents after ``game.max_steps`` steps.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "name": "deepcq_grid_v0", "is_parallelizable": True}
+
+    def __init__(self, game: Game, render_mode: str | None = None, notation: str = "cells"):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(map(repr, RENDER_MODES))}")
+        if notation not in ("cells", "thin"):
+            raise ValueError(f"unknown notation {notation!r}; allowed: 'cells', 'thin'")
+        self.game = game
+        self.render_mode = render_mode
+        self.notation = notation
+        self.metadata = dict(self.metadata, name=game.name)
+        self.possible_agents = agent_names(game.n_agents)
+        self.agents = []
+        self._obs_space = gymnasium.spaces.Discrete(game.n_states)
+        self._act_space = gymnasium.spaces.Discrete(4)
+        self.state_space = gymnasium.spaces.MultiDiscrete(np.full(game.n_agents, game.n_states, dtype=np.int64))
+        self._rng = None
+        self.pos = np.zeros(game.n_agents, dtype=np.int64)
+        self.active = np.zeros(game.n_agents, dtype=np.bool_)
+        self.target = game.target
+        self.collided = np.zeros(game.n_agents, dtype=np.bool_)
+        self.num_steps = 0
+        # scratch arrays for joint_step
+        self._new_pos = np.zeros(game.n_agents, dtype=np.int64)
+        self._reward = np.zeros(game.n_agents, dtype=np.float64)
+        self._actions = np.zeros(game.n_agents, dtype=np.int64)
+
+    @functools.lru_cache(maxsize=None)
+    def observation_space(self, agent):
+        return self._obs_space
+
+    @functools.lru_cache(maxsize=None)
+    def action_space(self, agent):
+        return self._act_space
+
+    # -- episode -------------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``seed`` re-seeds the generator behind random pursuit placements."""
+        if seed is not None or self._rng is None:
+            self._rng = np.random.default_rng(seed)
+            for i, name in enumerate(self.possible_agents):
+                self.action_space(name).seed(None if seed is None else seed + i)
+        self.start(self._rng)
+        return self._observations(self.agents), self._infos(self.agents)
+
+    def start(self, rng: np.random.Generator) -> None:
+        """Place agents (and target) for a new episode, drawing random placements from ``rng``."""
+        starts, self.target = self.game.initial(rng)
+        self.pos[:] = starts
+        self.active[:] = True
+        self.collided[:] = False
+        self.num_steps = 0
+        self.agents = list(self.possible_agents)
+
+    def step(self, actions: dict):
+        """One joint step; actions of agents no longer playing are ignored (torchrl sends them)."""
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        unknown = set(actions) - set(self.possible_agents)
+        if unknown:
+            raise ValueError(f"unknown agents {sorted(unknown)}; allowed: {self.possible_agents}")
+        live = list(self.agents)
+        for i, name in enumerate(self.possible_agents):
+            if name in live:
+                if name not in actions:
+                    raise ValueError(f"no action for live agent {name!r}; live agents: {live}")
+                a = int(actions[name])
+                if not 0 <= a < 4:
+                    raise ValueError(f"action {actions[name]!r} of {name!r} out of range; allowed: 0 left, 1 down, 2 right, 3 up")
+                self._actions[i] = a
+            else:
+                self._actions[i] = 0
+        g = self.game
+        done = joint_step(g.nbr, g.cell_rc, g.goals, self.target, g.rewards, self.pos, self.active, self._actions,
+                          self._new_pos, self._reward, self.collided)
+        self.num_steps += 1
+        truncated = not done and self.num_steps >= g.max_steps
+        index = {name: i for i, name in enumerate(self.possible_agents)}
+        rewards = {n: float(self._reward[index[n]]) for n in live}
+        terminations = {n: bool(done or not self.active[index[n]]) for n in live}
+        truncations = {n: bool(truncated and not terminations[n]) for n in live}
+        observations, infos = self._observations(live), self._infos(live)
+        self.agents = [n for n in live if not (terminations[n] or truncations[n])]
+        return observations, rewards, terminations, truncations, infos
+
+    # -- views ---------------------------------------------------------------------------------
+
+    def local_states(self) -> np.ndarray:
+        """Every agent's local state (BEHAVIOUR.md 1), in ``possible_agents`` order."""
+        return np.array([self.game.state_of(c, self.target) for c in self.pos], dtype=np.int64)
+
+    def state(self) -> np.ndarray:
+        """The joint state: all agents' local states."""
+        return self.local_states()
+
+    def positions(self) -> np.ndarray:
+        """Every agent's ``(row, col)``, shape ``[n_agents, 2]``."""
+        return self.game.cell_rc[self.pos].copy()
+
+    def _observations(self, names):
+        states = self.local_states()
+        return {n: np.int64(states[i]) for i, n in enumerate(self.possible_agents) if n in names}
+
+    def _infos(self, names):
+        positions = self.positions()
+        extra = {} if self.target < 0 else {"target": self.game.cell_rc[self.target].copy()}
+        return {n: {"positions": positions.copy(), "collided": bool(self.collided[i]), **extra}
+                for i, n in enumerate(self.possible_agents) if n in names}
+
+    # -- rendering -----------------------------------------------------------------------------
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='ansi' or 'rgb_array'")
+            return None
+        return self.render_text() if self.render_mode == "ansi" else self.render_rgb()
+
+    def _cell_chars(self) -> np.ndarray:
+        """One character per grid cell: '#' blocked, '.' free, goals, target, agents on top."""
+        g = self.game
+        chars = np.where(g.free, ".", "#").astype("<U1")
+        goals = [int(c) for c in g.goals if c >= 0]
+        for c in set(goals):
+            r, cc = g.cell_rc[c]
+            chars[r, cc] = "G" if goals.count(c) == len(g.goals) else "g"
+        if self.target >= 0:
+            r, cc = g.cell_rc[self.target]
+            chars[r, cc] = "T"
+        for i, c in enumerate(self.pos):
+            r, cc = g.cell_rc[c]
+            chars[r, cc] = "*" if chars[r, cc].isdigit() or chars[r, cc] == "*" else str(i + 1)
+        return chars
+
+    def render_text(self) -> str:
+        """The board as text, in the game's notation ('*': several agents on one cell)."""
+        chars = self._cell_chars()
+        if self.notation == "cells":
+            return "\n".join("".join(row) for row in chars)
+        g = self.game
+        h, w = g.free.shape
+        out = np.full((2 * h + 1, 2 * w + 1), " ", dtype="<U1")
+        out[::2, ::2] = "+"
+        out[1::2, 1::2] = chars
+        for r in range(h):
+            for c in range(w):
+                right = c == w - 1 or self._wall(r, c, 2, r, c + 1)
+                down = r == h - 1 or self._wall(r, c, 1, r + 1, c)
+                if right:
+                    out[2 * r + 1, 2 * c + 2] = "|"
+                if down:
+                    out[2 * r + 2, 2 * c + 1] = "-"
+            out[2 * r + 1, 0] = "|"
+        out[0, 1::2] = "-"
+        return "\n".join("".join(row) for row in out)
+
+    def _wall(self, r, c, action, rr, cc) -> bool:
+        """A thin wall between two free neighbours (walls next to blocked cells are implied by '#')."""
+        g = self.game
+        if not (g.free[r, c] and g.free[rr, cc]):
+            return False
+        cell = g.cell_index[r, c]
+        return g.nbr[cell, action] == cell
+
+    def render_rgb(self) -> np.ndarray:
+        """The board as an ``H x W x 3`` uint8 image: agents coloured squares, goals green, target red."""
+        g = self.game
+        h, w = g.free.shape
+        img = np.full((h * CELL_PX, w * CELL_PX, 3), 255, dtype=np.uint8)
+        s = CELL_PX
+
+        def fill(r, c, colour, margin=0):
+            img[r * s + margin:(r + 1) * s - margin, c * s + margin:(c + 1) * s - margin] = colour
+
+        for r, c in np.argwhere(~g.free):
+            fill(r, c, (60, 60, 60))
+        for cell in {int(c) for c in g.goals if c >= 0}:
+            fill(*g.cell_rc[cell], (170, 230, 170))
+        if self.target >= 0:
+            fill(*g.cell_rc[self.target], (214, 39, 40), 2)
+        for r in range(h):
+            for c in range(w):
+                cell = g.cell_index[r, c]
+                if cell < 0:
+                    continue
+                if g.nbr[cell, 2] == cell:
+                    img[r * s:(r + 1) * s, (c + 1) * s - 1] = 0
+                if g.nbr[cell, 1] == cell:
+                    img[(r + 1) * s - 1, c * s:(c + 1) * s] = 0
+                if g.nbr[cell, 0] == cell:
+                    img[r * s:(r + 1) * s, c * s] = 0
+                if g.nbr[cell, 3] == cell:
+                    img[r * s, c * s:(c + 1) * s] = 0
+        for i, cell in enumerate(self.pos):
+            fill(*g.cell_rc[cell], _COLOURS[i % len(_COLOURS)], 4)
+        return img
+
+    def close(self):
+        pass

@@ -1,0 +1,54 @@
+"""Learning parameters (BEHAVIOUR.md 4-5), validated once with one-line errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+@dataclasses.dataclass(frozen=True)
+class Prelearn:
+    """Single-agent phase: Q-learning with a high epsilon, recording expected rewards."""
+
+    episodes: int = 10_000
+    epsilon: float = 0.8
+    alpha: float = 0.1
+    gamma: float = 1.0
+    per_trial: bool = False  # the thesis prelearns once per game and shares it over trials
+
+
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """Multi-agent phase parameters; ``episodes=None`` means the method's thesis budget."""
+
+    episodes: int | None = None
+    epsilon: float = 0.1
+    alpha: float = 0.1
+    gamma: float = 1.0
+    window: int = 20
+    p_th: float = 0.01
+    prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)
+
+    def __post_init__(self):
+        check_params(self)
+        check_params(self.prelearn, "prelearn.")
+
+    def budget(self, family: str) -> int:
+        """Episodes of the multi-agent phase: baselines 20,000, the CQ family 10,000 (thesis)."""
+        if self.episodes is not None:
+            return self.episodes
+        return 10_000 if family == "cq" else 20_000
+
+
+def check_params(p, prefix: str = "") -> None:
+    """Raise ``ValueError`` naming the first bad value and what is allowed."""
+    for name in ("epsilon", "alpha", "gamma"):
+        value = getattr(p, name)
+        if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+            raise ValueError(f"{prefix}{name} must be in [0, 1], got {value!r}")
+    episodes = p.episodes
+    if episodes is not None and (not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1):
+        raise ValueError(f"{prefix}episodes must be a positive integer, got {episodes!r}")
+    if hasattr(p, "window") and (not isinstance(p.window, int) or p.window < 2):
+        raise ValueError(f"window must be an integer >= 2, got {p.window!r}")
+    if hasattr(p, "p_th") and not 0.0 < p.p_th < 1.0:
+        raise ValueError(f"p_th must be in (0, 1), got {p.p_th!r}")

@@ -1,0 +1,406 @@
+"""Compiled training loops: prelearning, the CQ family, and the three baselines.
+
+Each loop is one readable function over plain arrays (numba cannot take objects), calling the one
+implementation of the rules in :mod:`deepcq.envs.dynamics`.  Random numbers come from numba's
+generator (``np.random.random`` only), seeded by :func:`seed_rng`, so a seed gives bit-identical
+results.  The multi-agent loops keep their whole episode state in arrays so that they can return
+mid-episode when a sparse table needs to grow and be called again to continue.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from deepcq.detector import push, significant
+from deepcq.envs.dynamics import joint_step, local_state
+from deepcq.tabular import sparse
+
+# status codes of the multi-agent loops
+FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS = 0, 1, 2
+# episode-state slots
+EP_INDEX, EP_T, EP_RUNNING, EP_TARGET, EP_COLLISIONS, EP_HAS_PREV = range(6)
+EP_SIZE = 6
+# how an augmented pair came about (for the thesis's Fig. 4.7)
+BY_COLLISION, BY_WAITING, BY_DEADLOCK = 1, 2, 3
+
+
+@njit(cache=True)
+def seed_rng(seed):
+    np.random.seed(seed)
+
+
+@njit(cache=True)
+def greedy(q):
+    """Lowest action index among the maxima (numpy argmax semantics)."""
+    best = 0
+    for a in range(1, q.shape[0]):
+        if q[a] > q[best]:
+            best = a
+    return best
+
+
+@njit(cache=True)
+def rand_int(n):
+    return min(int(np.random.random() * n), n - 1)
+
+
+@njit(cache=True)
+def place_random(n_cells, pos):
+    """Agents and target on distinct random cells; returns the target cell."""
+    n = pos.shape[0]
+    k = 0
+    while k <= n:
+        c = rand_int(n_cells)
+        clash = False
+        for j in range(k):
+            if pos[j] == c:
+                clash = True
+        if k < n and not clash:
+            pos[k] = c
+            k += 1
+        elif k == n and not clash:
+            return c
+    return -1
+
+
+@njit(cache=True)
+def start_episode(nbr, starts, target, random_placement, pos, active):
+    """Reset positions; returns the episode's target cell."""
+    for i in range(pos.shape[0]):
+        active[i] = True
+    if random_placement:
+        return place_random(nbr.shape[0], pos)
+    for i in range(pos.shape[0]):
+        pos[i] = starts[i]
+    return target
+
+
+@njit(cache=True)
+def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement, rewards, max_steps,
+             episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out):
+    """Single-agent Q-learning (BEHAVIOUR.md 4), recording the last rewards of every (s, a)."""
+    pos = np.empty(1, dtype=np.int64)
+    active = np.empty(1, dtype=np.bool_)
+    actions = np.empty(1, dtype=np.int64)
+    new_pos = np.empty(1, dtype=np.int64)
+    reward = np.empty(1, dtype=np.float64)
+    collided = np.empty(1, dtype=np.bool_)
+    goals = np.full(1, goal, dtype=np.int64)
+    starts = np.full(1, start, dtype=np.int64)
+    n_actions = q.shape[1]
+    for ep in range(episodes):
+        tgt = start_episode(nbr, starts, target, random_placement, pos, active)
+        t = 0
+        while True:
+            s = local_state(cell_rc, height, width, pos[0], tgt)
+            if np.random.random() < epsilon:
+                a = rand_int(n_actions)
+            else:
+                a = greedy(q[s])
+            actions[0] = a
+            done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+            t += 1
+            r = reward[0]
+            row = s * n_actions + a
+            push(er_buf, er_n, row, r)
+            s2 = local_state(cell_rc, height, width, pos[0], tgt)
+            target_value = r if done else r + gamma * np.max(q[s2])
+            q[s, a] += alpha * (target_value - q[s, a])
+            if done or t >= max_steps:
+                break
+        steps_out[ep] = t
+
+
+@njit(cache=True)
+def _aug_key(k, sk, sl, n_states):
+    return (k * n_states + sk) * n_states + sl
+
+
+@njit(cache=True)
+def _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, t_episode):
+    """Open the pair ``(s_k, s_l)`` of agent ``k``: its Q-values start as a copy of ``Q_k(s_k)``."""
+    row = aug_used[0]
+    aug_used[0] += 1
+    sparse.insert(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states), row)
+    for a in range(q.shape[2]):
+        aug_q[row, a] = q[k, sk, a]
+    aug_meta[row, 0] = k
+    aug_meta[row, 1] = sk
+    aug_meta[row, 2] = sl
+    aug_meta[row, 3] = cause
+    aug_meta[row, 4] = t_episode
+    aug_state_n[k, sk] += 1
+
+
+@njit(cache=True)
+def cq_run(
+    # game
+    nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+    # method switches and parameters
+    sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
+    epsilon, alpha, gamma, t_crit, end_episode,
+    # learner state: Q_k, expected rewards, stage-1 windows
+    q, er, er_n, w1_buf, w1_n,
+    # augmented pairs (sparse): key map, Q rows, metadata, used rows, per-state counts
+    aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+    # stage-2 windows (sparse)
+    w2_keys, w2_rows, w2_buf, w2_n, w2_used,
+    # episode state (kept across calls)
+    ep, pos, active, prev_s, ret,
+    # per-episode outputs
+    out_steps, out_truncated, out_collisions, out_returns, out_aug,
+):
+    """The CQ family's multi-agent phase (BEHAVIOUR.md 5), until ``end_episode`` or a table is full."""
+    n = pos.shape[0]
+    n_states = q.shape[1]
+    n_actions = q.shape[2]
+    s = np.empty(n, dtype=np.int64)
+    s_new = np.empty(n, dtype=np.int64)
+    actions = np.empty(n, dtype=np.int64)
+    acted = np.empty(n, dtype=np.bool_)
+    was_greedy = np.empty(n, dtype=np.bool_)
+    new_pos = np.empty(n, dtype=np.int64)
+    reward = np.empty(n, dtype=np.float64)
+    collided = np.empty(n, dtype=np.bool_)
+    n_match = np.zeros(n, dtype=np.int64)
+    match_agent = np.empty((n, n), dtype=np.int64)
+    match_row = np.empty((n, n), dtype=np.int64)
+    while ep[EP_INDEX] < end_episode:
+        # the most rows one step can open: a stage-2 window and a pair per (k, l), plus BD
+        if aug_used[0] + n * n + n > aug_q.shape[0] or 2 * (aug_used[0] + n * n + n) > aug_keys.shape[0]:
+            return NEED_AUG_ROWS
+        if w2_used[0] + n * n > w2_buf.shape[0] or 2 * (w2_used[0] + n * n) > w2_keys.shape[0]:
+            return NEED_W2_ROWS
+        if ep[EP_RUNNING] == 0:
+            ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
+            ep[EP_T] = 0
+            ep[EP_COLLISIONS] = 0
+            ep[EP_HAS_PREV] = 0
+            ep[EP_RUNNING] = 1
+            for i in range(n):
+                ret[i] = 0.0
+        tgt = ep[EP_TARGET]
+        for i in range(n):
+            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+        # 1-2: matches and actions
+        for k in range(n):
+            acted[k] = active[k]
+            n_match[k] = 0
+            if not active[k]:
+                actions[k] = 0
+                continue
+            if aug_state_n[k, s[k]] > 0:
+                for l in range(n):
+                    if l == k:
+                        continue
+                    dup = False
+                    for m in range(n_match[k]):
+                        if s[match_agent[k, m]] == s[l]:
+                            dup = True
+                    if dup:
+                        continue
+                    row = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s[k], s[l], n_states))
+                    if row >= 0:
+                        match_agent[k, n_match[k]] = l
+                        match_row[k, n_match[k]] = row
+                        n_match[k] += 1
+            was_greedy[k] = False
+            if n_match[k] == 0:
+                if sw_greedy or np.random.random() >= epsilon:
+                    actions[k] = greedy(q[k, s[k]])
+                    was_greedy[k] = True
+                else:
+                    actions[k] = rand_int(n_actions)
+            else:
+                if np.random.random() < epsilon:
+                    actions[k] = rand_int(n_actions)
+                else:
+                    pick = rand_int(n_match[k])
+                    actions[k] = greedy(aug_q[match_row[k, pick]])
+        done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+        ep[EP_T] += 1
+        for i in range(n):
+            s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
+            if collided[i]:
+                ep[EP_COLLISIONS] += 1
+        # 3-6: detection and learning, per agent
+        for k in range(n):
+            if not acted[k]:
+                continue
+            sk, a, r = s[k], actions[k], reward[k]
+            ret[k] += r
+            terminal = done or not active[k]
+            row1 = sk * n_actions + a
+            full = push(w1_buf[k], w1_n[k], row1, r)
+            sig1 = full and er_n[k, sk, a] > 0 and significant(w1_buf[k, row1], er[k, sk, a], t_crit)
+            if sig1:
+                for l in range(n):
+                    if l == k:
+                        continue
+                    dup = False
+                    for j in range(l):
+                        if j != k and s[j] == s[l]:
+                            dup = True
+                    if dup:
+                        continue
+                    key2 = ((k * n_states + sk) * n_actions + a) * n_states + s[l]
+                    row2 = sparse.lookup(w2_keys, w2_rows, key2)
+                    if row2 < 0:
+                        row2 = w2_used[0]
+                        w2_used[0] += 1
+                        sparse.insert(w2_keys, w2_rows, key2, row2)
+                    full2 = push(w2_buf, w2_n, row2, r)
+                    if full2 and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, s[l], n_states)) < 0:
+                        if significant(w2_buf[row2], er[k, sk, a], t_crit):
+                            mean = 0.0
+                            for i in range(w2_buf.shape[1]):
+                                mean += w2_buf[row2, i]
+                            cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
+                            _augment(k, sk, s[l], n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+                                     aug_state_n, cause, ep[EP_INDEX])
+            elif sw_break_deadlock and was_greedy[k] and ep[EP_HAS_PREV] == 1 and not terminal and s_new[k] == prev_s[k]:
+                # a two-step oscillation between an augmented pair and this unaugmented state
+                for l in range(n):
+                    if l == k:
+                        continue
+                    sl = s_new[l]
+                    if sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], sl, n_states)) < 0:
+                        continue
+                    before = False
+                    for j in range(n):
+                        if j != k and prev_s[j] == sl:
+                            before = True
+                    if before and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states)) < 0:
+                        _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+                                 aug_state_n, BY_DEADLOCK, ep[EP_INDEX])
+            # 6: update
+            if n_match[k] > 0:
+                for m in range(n_match[k]):
+                    row = match_row[k, m]
+                    if terminal:
+                        target_value = r
+                    else:
+                        nxt = -1
+                        if sw_pessimistic:
+                            nxt = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], s_new[match_agent[k, m]], n_states))
+                        if nxt >= 0:
+                            target_value = r + gamma * np.max(aug_q[nxt])
+                        else:
+                            target_value = r + gamma * np.max(q[k, s_new[k]])
+                    aug_q[row, a] += alpha * (target_value - aug_q[row, a])
+            elif sw_update_unaugmented:
+                target_value = r if terminal else r + gamma * np.max(q[k, s_new[k]])
+                q[k, sk, a] += alpha * (target_value - q[k, sk, a])
+        for i in range(n):
+            prev_s[i] = s[i]
+        ep[EP_HAS_PREV] = 1
+        if done or ep[EP_T] >= max_steps:
+            e = ep[EP_INDEX]
+            out_steps[e] = ep[EP_T]
+            out_truncated[e] = not done
+            out_collisions[e] = ep[EP_COLLISIONS]
+            for i in range(n):
+                out_returns[e, i] = ret[i]
+                out_aug[e, i] = 0
+            for row in range(aug_used[0]):
+                out_aug[e, aug_meta[row, 0]] += 1
+            ep[EP_RUNNING] = 0
+            ep[EP_INDEX] += 1
+    return FINISHED
+
+
+@njit(cache=True)
+def joint_code(codes, base):
+    """Index of the joint state ``codes`` (one code per agent, each < ``base``)."""
+    c = 0
+    for i in range(codes.shape[0] - 1, -1, -1):
+        c = c * base + codes[i]
+    return c
+
+
+@njit(cache=True)
+def baseline_run(
+    nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+    mode, epsilon, alpha, gamma, episode_begin, episode_end, q,
+    out_steps, out_truncated, out_collisions, out_returns,
+):
+    """Independent (mode 0), JSQ (1) and JSAQ (2) Q-learning from zero tables (BEHAVIOUR.md 5).
+
+    ``q`` is ``[n, n_states, 4]`` (independent), ``[n, n_joint, 4]`` (JSQ) or ``[1, n_joint, 4**n]``
+    (JSAQ).  Joint states code each agent by its cell when the target is fixed (a bijection with the
+    local state) and by its local state otherwise.
+    """
+    n = starts.shape[0] if not random_placement else goals.shape[0]
+    pos = np.empty(n, dtype=np.int64)
+    active = np.empty(n, dtype=np.bool_)
+    actions = np.empty(n, dtype=np.int64)
+    new_pos = np.empty(n, dtype=np.int64)
+    reward = np.empty(n, dtype=np.float64)
+    collided = np.empty(n, dtype=np.bool_)
+    acted = np.empty(n, dtype=np.bool_)
+    s = np.empty(n, dtype=np.int64)
+    s_new = np.empty(n, dtype=np.int64)
+    codes = np.empty(n, dtype=np.int64)
+    base = nbr.shape[0] if not random_placement else (2 * height - 1) * (2 * width - 1)
+    ret = np.zeros(n, dtype=np.float64)
+    for e in range(episode_begin, episode_end):
+        tgt = start_episode(nbr, starts, target, random_placement, pos, active)
+        t = 0
+        n_coll = 0
+        for i in range(n):
+            ret[i] = 0.0
+        while True:
+            for i in range(n):
+                s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+                codes[i] = s[i] if random_placement else pos[i]
+            j = joint_code(codes, base)
+            if mode == 2:
+                if np.random.random() < epsilon:
+                    ja = rand_int(q.shape[2])
+                else:
+                    ja = greedy(q[0, j])
+                rest = ja
+                for i in range(n):
+                    actions[i] = rest % 4
+                    rest //= 4
+            else:
+                for k in range(n):
+                    sk = s[k] if mode == 0 else j
+                    if np.random.random() < epsilon:
+                        actions[k] = rand_int(4)
+                    else:
+                        actions[k] = greedy(q[k, sk])
+            for i in range(n):
+                acted[i] = active[i]
+            done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+            t += 1
+            for i in range(n):
+                s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
+                codes[i] = s_new[i] if random_placement else pos[i]
+                if collided[i]:
+                    n_coll += 1
+                ret[i] += reward[i]
+            j2 = joint_code(codes, base)
+            if mode == 2:
+                r = 0.0
+                for i in range(n):
+                    r += reward[i]
+                r /= n
+                target_value = r if done else r + gamma * np.max(q[0, j2])
+                q[0, j, ja] += alpha * (target_value - q[0, j, ja])
+            else:
+                for k in range(n):
+                    if not acted[k]:
+                        continue
+                    terminal = done or not active[k]
+                    sk, sk2 = (s[k], s_new[k]) if mode == 0 else (j, j2)
+                    target_value = reward[k] if terminal else reward[k] + gamma * np.max(q[k, sk2])
+                    q[k, sk, actions[k]] += alpha * (target_value - q[k, sk, actions[k]])
+            if done or t >= max_steps:
+                out_steps[e] = t
+                out_truncated[e] = not done
+                out_collisions[e] = n_coll
+                for i in range(n):
+                    out_returns[e, i] = ret[i]
+                break

@@ -1,0 +1,251 @@
+"""Tabular learners: prelearning, the CQ family and the baselines, driving the compiled loops.
+
+One function per phase; a method is only a set of switches (:mod:`deepcq.methods`).  The compiled
+loops return when a sparse table needs more rows; the driver grows it and lets them continue.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from deepcq.detector import t_threshold
+from deepcq.envs.game import Game
+from deepcq.methods import Method
+from deepcq.params import Params, Prelearn
+from deepcq.tabular import kernels, sparse
+
+DEFAULT_MEMORY_LIMIT = 4 * 2**30
+
+
+@dataclasses.dataclass
+class Prelearned:
+    """Per-agent single-agent tables: ``Q_k``, expected rewards ``ER_k`` and how often each was seen."""
+
+    q: np.ndarray  # [n_agents, n_states, 4]
+    er: np.ndarray  # [n_agents, n_states, 4]
+    er_n: np.ndarray  # [n_agents, n_states, 4] number of rewards averaged (0: never seen)
+    steps: np.ndarray  # [n_runs, episodes] steps per prelearning episode
+
+
+def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
+    """Each agent alone in its single-agent game (pursuit: one shared run, random placements)."""
+    window = 20
+    runs = [game.single_agent(0)] if game.kind == "pursuit" else [game.single_agent(k) for k in range(game.n_agents)]
+    kernels.seed_rng(seed)
+    qs, ers, ns, steps = [], [], [], []
+    for single in runs:
+        q = np.zeros((game.n_states, 4))
+        buf = np.zeros((game.n_states * 4, window))
+        count = np.zeros(game.n_states * 4, dtype=np.int64)
+        st = np.zeros(params.episodes, dtype=np.int64)
+        start = int(single.starts[0]) if len(single.starts) else -1
+        kernels.prelearn(single.nbr, single.cell_rc, single.height, single.width, start, int(single.goals[0]),
+                         single.target, single.random_placement, single.rewards, single.max_steps,
+                         params.episodes, params.epsilon, params.alpha, params.gamma, q, buf, count, st)
+        seen = np.minimum(count, window)
+        er = np.where(seen > 0, buf.sum(axis=1) / np.maximum(seen, 1), 0.0)  # unseen slots of buf are 0
+        qs.append(q)
+        ers.append(er.reshape(game.n_states, 4))
+        ns.append(seen.reshape(game.n_states, 4))
+        steps.append(st)
+    if game.kind == "pursuit":
+        qs, ers, ns = qs * game.n_agents, ers * game.n_agents, ns * game.n_agents
+    return Prelearned(np.stack(qs), np.stack(ers), np.stack(ns), np.stack(steps))
+
+
+@dataclasses.dataclass
+class TrialResult:
+    """What one trial produced: per-episode records and the learned tables."""
+
+    steps: np.ndarray  # [episodes]
+    truncated: np.ndarray  # [episodes] bool
+    collisions: np.ndarray  # [episodes] agent-steps that took the collision penalty
+    returns: np.ndarray  # [episodes, n_agents]
+    augmented: np.ndarray  # [episodes, n_agents] augmented pairs at the end of each episode
+    tables: dict  # arrays to save (.npz)
+    wall_s: float
+
+    @property
+    def agent_steps(self) -> int:
+        return int(self.steps.sum()) * self.returns.shape[1]
+
+
+def _outputs(episodes: int, n: int):
+    return (np.zeros(episodes, np.int64), np.zeros(episodes, np.bool_), np.zeros(episodes, np.int64),
+            np.zeros((episodes, n)), np.zeros((episodes, n), np.int64))
+
+
+class CQState:
+    """The growing state of a CQ-family learner (rows of sparse tables allocated on demand)."""
+
+    def __init__(self, game: Game, pre: Prelearned, window: int, capacity: int = 1024):
+        n, S = game.n_agents, game.n_states
+        self.q = pre.q.copy()
+        self.er, self.er_n = pre.er, pre.er_n
+        self.w1_buf = np.zeros((n, S * 4, window))
+        self.w1_n = np.zeros((n, S * 4), dtype=np.int64)
+        self.aug_keys, self.aug_rows = sparse.new_map(2 * capacity)
+        self.aug_q = np.zeros((capacity, 4))
+        self.aug_meta = np.zeros((capacity, 5), dtype=np.int64)  # agent, s_k, s_l, cause, episode
+        self.aug_used = np.zeros(1, dtype=np.int64)
+        self.aug_state_n = np.zeros((n, S), dtype=np.int64)
+        self.w2_keys, self.w2_rows = sparse.new_map(2 * capacity)
+        self.w2_buf = np.zeros((capacity, window))
+        self.w2_n = np.zeros(capacity, dtype=np.int64)
+        self.w2_used = np.zeros(1, dtype=np.int64)
+        self.ep = np.zeros(kernels.EP_SIZE, dtype=np.int64)
+        self.pos = np.zeros(n, dtype=np.int64)
+        self.active = np.zeros(n, dtype=np.bool_)
+        self.prev_s = np.zeros(n, dtype=np.int64)
+        self.ret = np.zeros(n)
+
+    def grow(self, status: int) -> None:
+        """Double the rows of the table the loop reported full, and its key map with them."""
+        if status == kernels.NEED_AUG_ROWS:
+            self.aug_q = sparse.grow_rows(self.aug_q)
+            self.aug_meta = sparse.grow_rows(self.aug_meta)
+            while 2 * self.aug_q.shape[0] > self.aug_keys.shape[0]:
+                self.aug_keys, self.aug_rows = sparse.grown(self.aug_keys, self.aug_rows)
+        else:
+            self.w2_buf = sparse.grow_rows(self.w2_buf)
+            self.w2_n = sparse.grow_rows(self.w2_n)
+            while 2 * self.w2_buf.shape[0] > self.w2_keys.shape[0]:
+                self.w2_keys, self.w2_rows = sparse.grown(self.w2_keys, self.w2_rows)
+
+    def augmented_pairs(self) -> np.ndarray:
+        """``[rows, 5]``: agent, s_k, s_l, cause (1 collision, 2 waiting, 3 deadlock), episode opened."""
+        return self.aug_meta[: self.aug_used[0]].copy()
+
+    def tables(self) -> dict:
+        used = self.aug_used[0]
+        return {"q": self.q, "aug_pairs": self.augmented_pairs(), "aug_q": self.aug_q[:used].copy(),
+                "er": self.er, "er_n": self.er_n}
+
+
+class CQLearner:
+    """A CQ-family learner (BEHAVIOUR.md 5) on one game: its state and the compiled loop driving it."""
+
+    def __init__(self, game: Game, method: Method, params: Params, pre: Prelearned, seed: int):
+        if not method.prelearns:
+            raise ValueError(f"{method.name} is not a CQ-family method")
+        self.game, self.method, self.params = game, method, params
+        self.state = CQState(game, pre, params.window)
+        self.t_crit = t_threshold(params.window, params.p_th)
+        self.seed = seed
+        self._seeded = False
+
+    def augment(self, k: int, s_k: int, s_l: int) -> None:
+        """Open the pair ``(s_k, s_l)`` of agent ``k`` by hand (a copy of ``Q_k(s_k)``), as the detector would."""
+        st = self.state
+        if self.q_aug(k, s_k, s_l) is None:
+            if st.aug_used[0] + 1 > st.aug_q.shape[0] or 2 * (st.aug_used[0] + 1) > st.aug_keys.shape[0]:
+                st.grow(kernels.NEED_AUG_ROWS)
+            kernels._augment(k, s_k, s_l, self.game.n_states, st.q, st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta,
+                             st.aug_used, st.aug_state_n, 0, -1)
+
+    def q_aug(self, k: int, s_k: int, s_l: int) -> np.ndarray | None:
+        """A view of ``Q_aug(s_k, s_l)`` of agent ``k``, or None if the pair is not augmented."""
+        st = self.state
+        row = sparse.lookup(st.aug_keys, st.aug_rows, kernels._aug_key(k, s_k, s_l, self.game.n_states))
+        return None if row < 0 else st.aug_q[row]
+
+    def train(self, episodes: int, chunk: int = 500, progress=None) -> TrialResult:
+        """Run ``episodes`` more episodes; returns their records."""
+        game, method, params, st = self.game, self.method, self.params, self.state
+        if not self._seeded:
+            kernels.seed_rng(self.seed)
+            self._seeded = True
+        n = game.n_agents
+        out = _outputs(episodes, n)
+        base = int(st.ep[kernels.EP_INDEX])
+        st.ep[kernels.EP_INDEX] = 0
+        start_cells = game.starts if len(game.starts) else np.zeros(n, np.int64)
+        t0 = time.perf_counter()
+        done = 0
+        while done < episodes:
+            end = min(episodes, done + chunk)
+            while True:
+                status = kernels.cq_run(
+                    game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals, game.target,
+                    game.random_placement, game.rewards, game.max_steps,
+                    method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
+                    params.epsilon, params.alpha, params.gamma, self.t_crit, end,
+                    st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
+                    st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n,
+                    st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,
+                    st.ep, st.pos, st.active, st.prev_s, st.ret, *out,
+                )
+                if status == kernels.FINISHED:
+                    break
+                st.grow(status)
+            if progress is not None:
+                progress(end - done)
+            done = end
+        st.ep[kernels.EP_INDEX] = base + episodes
+        return TrialResult(*out, tables=st.tables(), wall_s=time.perf_counter() - t0)
+
+
+def run_cq(game: Game, method: Method, params: Params, pre: Prelearned, seed: int, episodes: int | None = None,
+           chunk: int = 500, progress=None) -> TrialResult:
+    """The multi-agent phase of a CQ-family method (BEHAVIOUR.md 5)."""
+    episodes = params.budget("cq") if episodes is None else episodes
+    return CQLearner(game, method, params, pre, seed).train(episodes, chunk=chunk, progress=progress)
+
+
+def joint_table_shape(game: Game, family: str) -> tuple[int, ...]:
+    """Table shape of a baseline: local states (independent) or joint states (JSQ, JSAQ)."""
+    n = game.n_agents
+    if family == "independent":
+        return (n, game.n_states, 4)
+    base = game.n_states if game.random_placement else game.n_cells
+    if family == "jsq":
+        return (n, base**n, 4)
+    return (1, base**n, 4**n)
+
+
+def check_memory(game: Game, family: str, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> tuple[int, ...]:
+    """Refuse, before allocating, a table larger than ``memory_limit`` bytes."""
+    shape = joint_table_shape(game, family)
+    need = 8 * int(np.prod(np.array(shape, dtype=object)))
+    if need > memory_limit:
+        raise MemoryError(
+            f"{family} on {game.name} needs a {' x '.join(map(str, shape))} table = {need / 2**30:.2f} GiB, "
+            f"over memory_limit {memory_limit / 2**30:.2f} GiB"
+        )
+    return shape
+
+
+def run_baseline(game: Game, method: Method, params: Params, seed: int, episodes: int | None = None,
+                 chunk: int = 500, progress=None, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> TrialResult:
+    """Independent, JSQ or JSAQ Q-learning from zero tables."""
+    episodes = params.budget(method.family) if episodes is None else episodes
+    shape = check_memory(game, method.family, memory_limit)
+    q = np.zeros(shape)
+    n = game.n_agents
+    out = _outputs(episodes, n)
+    mode = {"independent": 0, "jsq": 1, "jsaq": 2}[method.family]
+    start_cells = game.starts if len(game.starts) else np.zeros(n, np.int64)
+    kernels.seed_rng(seed)
+    t0 = time.perf_counter()
+    for begin in range(0, episodes, chunk):
+        end = min(episodes, begin + chunk)
+        kernels.baseline_run(game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals, game.target,
+                             game.random_placement, game.rewards, game.max_steps, mode, params.epsilon, params.alpha,
+                             params.gamma, begin, end, q, *out[:4])
+        if progress is not None:
+            progress(end - begin)
+    wall = time.perf_counter() - t0
+    return TrialResult(*out, tables={"q": q}, wall_s=wall)
+
+
+def run_trial(game: Game, method: Method, params: Params, seed: int, pre: Prelearned | None = None, **kw) -> TrialResult:
+    """One trial of any method; CQ-family methods need the prelearned tables ``pre``."""
+    if method.prelearns:
+        if pre is None:
+            pre = prelearn(game, params.prelearn, seed)
+        kw.pop("memory_limit", None)
+        return run_cq(game, method, params, pre, seed, **kw)
+    return run_baseline(game, method, params, seed, **kw)

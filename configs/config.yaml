@@ -1,0 +1,44 @@
+# deepcq training run: python train.py method=gpcqwu backend=tabular env=isr seed=3
+defaults:
+  - method: gpcq
+  - backend: tabular
+  - env: tunnel_to_goal
+  - _self_
+  - experiment: thesis   # after _self_: the experiment's budget wins over the defaults below
+  - override hydra/launcher: joblib
+
+seed: 0                # trial i uses seed + i
+trials: 50
+episodes: null         # null: the thesis budget (baselines 20,000, CQ family 10,000)
+max_steps: 10000       # episode cap; capped episodes count as unfinished
+epsilon: 0.1
+alpha: 0.1
+gamma: 1.0
+window: 20             # detector window W
+p_th: 0.01             # detector p-value threshold
+rewards:
+  move: -1.0
+  wall: -1.0
+  collision: -10.0
+  goal: 0.0
+prelearn:
+  episodes: 10000
+  epsilon: 0.8
+  alpha: 0.1
+  gamma: 1.0
+  per_trial: false     # the thesis prelearns once per game and shares it over trials
+memory_limit: 4294967296  # bytes; JSQ/JSAQ refuse larger tables before allocating
+resume: false          # continue a run in the same directory, keeping finished trials
+progress: true         # progress bar
+cache_dir: null        # prelearned tables cache; null: .cache/prelearn under the launch directory
+
+hydra:
+  run:
+    dir: outputs/${experiment.name}/${env.name}/${method.name}-${backend.name}-seed${seed}
+  sweep:
+    dir: outputs/${experiment.name}
+    subdir: ${env.name}/${method.name}-${backend.name}-seed${seed}
+  launcher:
+    n_jobs: -1
+  job:
+    chdir: false

@@ -1,0 +1,3 @@
+name: cit
+kind: maze
+layout: cit

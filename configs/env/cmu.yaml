@@ -1,0 +1,3 @@
+name: cmu
+kind: maze
+layout: cmu

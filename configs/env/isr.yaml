@@ -1,0 +1,3 @@
+name: isr
+kind: maze
+layout: isr

@@ -1,0 +1,6 @@
+# The thesis's pursuit pattern 1 = pattern id 0 of the original code (BEHAVIOUR.md 3)
+name: pursuit1
+kind: pursuit
+pattern: 0
+size: 7
+n_agents: null

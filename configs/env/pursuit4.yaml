@@ -1,0 +1,6 @@
+# The thesis's pursuit pattern 4 = pattern id 1 of the original code (BEHAVIOUR.md 3)
+name: pursuit4
+kind: pursuit
+pattern: 1
+size: 7
+n_agents: null

@@ -1,0 +1,6 @@
+# The thesis's pursuit pattern 7 = pattern id 6 of the original code (BEHAVIOUR.md 3)
+name: pursuit7
+kind: pursuit
+pattern: 6
+size: 7
+n_agents: null

@@ -1,0 +1,2 @@
+# Method gpcq: switches come from the registry in deepcq/methods.py.
+name: gpcq

@@ -1,0 +1,2 @@
+# Method jsq: switches come from the registry in deepcq/methods.py.
+name: jsq

@@ -1,0 +1,264 @@
+"""One training run: trials of a method on a game, written to a run directory.
+
+Layout of a run directory::
+
+    config.yaml         the resolved configuration
+    trials/trial_000.npz  per-episode records and learned tables of each finished trial
+                          (mlp: tables in trial_000.pt)
+    episodes.csv        every episode of every finished trial
+    summary.json        the thesis's statistics (BEHAVIOUR.md 6), the seed and the method's switches
+
+Every file is written atomically; a finished trial is never recomputed when ``resume`` is on, so an
+interrupted run keeps what it finished and continues from there.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepcq import io as dio
+from deepcq.envs.game import Game, maze_game, pursuit_game
+from deepcq.methods import Method, get_method
+from deepcq.params import Params, Prelearn
+from deepcq.tabular.learner import Prelearned, TrialResult, prelearn, run_trial
+
+RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
+#: Keys whose change does not change the results, so ``resume`` may differ in them.
+NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials")
+LAST = 100  # episodes that make up the thesis's final statistics
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message is one line."""
+
+
+def make_game(env: dict, max_steps: int = 10_000, rewards: dict | None = None) -> Game:
+    """The game an ``env`` config group describes."""
+    kind = env.get("kind")
+    if kind == "maze":
+        game = maze_game(env["layout"], rewards=rewards, max_steps=max_steps)
+    elif kind == "pursuit":
+        game = pursuit_game(env.get("pattern"), size=env.get("size", 7), n_agents=env.get("n_agents"),
+                            rewards=rewards, max_steps=max_steps)
+    elif kind == "generated":
+        from deepcq.envs.generated import generated_game
+
+        game = generated_game(**{k: v for k, v in env.items() if k not in ("kind", "name")}, rewards=rewards,
+                              max_steps=max_steps)
+    else:
+        raise ConfigError(f"unknown env kind {kind!r}; allowed: maze, pursuit, generated")
+    if env.get("name") and env["name"] not in ("maze", "pursuit", "generated"):
+        game.name = env["name"]
+    return game
+
+
+def make_params(cfg: dict) -> Params:
+    pre = cfg.get("prelearn", {})
+    return Params(
+        episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
+        window=cfg["window"], p_th=cfg["p_th"],
+        prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial") if k in pre}),
+    )
+
+
+def check_config(cfg: dict) -> tuple[Game, Method, Params]:
+    """Build and validate everything a run needs; raises ConfigError with one line."""
+    try:
+        if not isinstance(cfg.get("trials"), int) or isinstance(cfg["trials"], bool) or cfg["trials"] < 1:
+            raise ValueError(f"trials must be a positive integer, got {cfg.get('trials')!r}")
+        if not isinstance(cfg.get("seed"), int) or cfg["seed"] < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {cfg.get('seed')!r}")
+        backend = cfg["backend"]["name"]
+        if backend not in ("tabular", "mlp"):
+            raise ValueError(f"unknown backend {backend!r}; allowed: tabular, mlp")
+        method = get_method(cfg["method"]["name"])
+        params = make_params(cfg)
+        game = make_game(cfg["env"], cfg["max_steps"], cfg.get("rewards"))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(str(exc).strip("'\"")) from None
+    return game, method, params
+
+
+def _game_digest(game: Game, pre: Prelearn, seed: int) -> str:
+    h = hashlib.sha256()
+    for arr in (game.nbr, game.cell_rc, game.starts, game.goals, game.rewards):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,
+                         dataclasses.asdict(pre), seed]).encode())
+    return h.hexdigest()[:20]
+
+
+def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None) -> Prelearned:
+    """Prelearned tables, cached by every parameter that affects them (never reused across others)."""
+    if cache_dir is None:
+        return prelearn(game, pre, seed)
+    path = Path(cache_dir) / f"{game.name}-{_game_digest(game, pre, seed)}.npz"
+    if path.exists():
+        with np.load(path) as z:
+            return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
+    result = prelearn(game, pre, seed)
+    dio.savez(path, **dataclasses.asdict(result))
+    return result
+
+
+def trial_path(run_dir: Path, i: int) -> Path:
+    return run_dir / "trials" / f"trial_{i:03d}.npz"
+
+
+def save_trial(run_dir: Path, i: int, result: TrialResult, backend: str) -> None:
+    records = {f: getattr(result, f) for f in RECORD_FIELDS}
+    records["wall_s"] = np.array(result.wall_s)
+    if backend == "tabular":
+        dio.savez(trial_path(run_dir, i), **records, **{f"table_{k}": v for k, v in result.tables.items()})
+    else:
+        dio.torch_save(trial_path(run_dir, i).with_suffix(".pt"), result.tables)
+        dio.savez(trial_path(run_dir, i), **records)
+
+
+def load_records(run_dir: Path, i: int) -> dict | None:
+    path = trial_path(run_dir, i)
+    if not path.exists():
+        return None
+    with np.load(path) as z:
+        return {k: z[k] for k in (*RECORD_FIELDS, "wall_s")}
+
+
+def load_tables(run_dir: Path, i: int = 0) -> dict:
+    """The learned tables of trial ``i`` (tabular runs)."""
+    with np.load(trial_path(run_dir, i)) as z:
+        return {k[len("table_"):]: z[k] for k in z.files if k.startswith("table_")}
+
+
+def episodes_csv(records: list[dict]) -> str:
+    n = records[0]["returns"].shape[1]
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(["trial", "episode", "steps", "truncated", "collisions"]
+               + [f"return_agent_{k + 1}" for k in range(n)] + [f"augmented_agent_{k + 1}" for k in range(n)])
+    for t, rec in enumerate(records):
+        for e in range(len(rec["steps"])):
+            w.writerow([t, e, int(rec["steps"][e]), int(rec["truncated"][e]), int(rec["collisions"][e])]
+                       + [repr(float(x)) for x in rec["returns"][e]] + [int(x) for x in rec["augmented"][e]])
+    return out.getvalue()
+
+
+def summarize(records: list[dict], n_agents: int, last: int = LAST) -> dict:
+    """BEHAVIOUR.md 6: last ``last`` episodes of all trials pooled; augmented pairs at trial end."""
+    tail = np.concatenate([r["steps"][-last:] for r in records]).astype(float)
+    trunc = np.concatenate([r["truncated"][-last:] for r in records])
+    aug = np.array([r["augmented"][-1] for r in records], dtype=float)  # [trials, agents]
+    agent_steps = sum(int(r["steps"].sum()) for r in records) * n_agents
+    wall = float(sum(float(r["wall_s"]) for r in records))
+    std = lambda x: float(np.std(x, ddof=1)) if len(x) > 1 else 0.0  # noqa: E731
+    return {
+        "steps_mean": float(tail.mean()),
+        "steps_std": std(tail),
+        "truncated_share": float(trunc.mean()),
+        "finished_share": float(1.0 - trunc.mean()),
+        "augmented_mean": float(aug[:, 0].mean()),
+        "augmented_std": std(aug[:, 0]),
+        "augmented_per_agent": [{"mean": float(aug[:, k].mean()), "std": std(aug[:, k])} for k in range(n_agents)],
+        "agent_steps": agent_steps,
+        "learn_wall_s": wall,
+        "agent_steps_per_s": agent_steps / wall if wall > 0 else float("nan"),
+        "trials_done": len(records),
+        "curve": learning_curve(records).tolist(),
+    }
+
+
+def learning_curve(records: list[dict], block: int = 100) -> np.ndarray:
+    """Mean steps per block of ``block`` episodes, averaged over trials (BEHAVIOUR.md 6)."""
+    steps = np.stack([r["steps"] for r in records]).astype(float)
+    n_blocks = steps.shape[1] // block
+    return steps[:, : n_blocks * block].reshape(len(records), n_blocks, block).mean(axis=2).mean(axis=0)
+
+
+def _config_for_compare(cfg: dict) -> dict:
+    return {k: v for k, v in cfg.items() if k not in NON_RESULT_KEYS}
+
+
+def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, log=print) -> dict:
+    """Run (or resume) all trials of ``cfg`` in ``run_dir``; returns the summary."""
+    import yaml
+    from tqdm import tqdm
+
+    game, method, params = check_config(cfg)
+    run_dir = Path(run_dir)
+    backend = cfg["backend"]["name"]
+    config_path = run_dir / "config.yaml"
+    if config_path.exists() and cfg.get("resume"):
+        old = yaml.safe_load(config_path.read_text())
+        if _config_for_compare(old) != _config_for_compare(cfg):
+            diff = sorted(k for k in set(old) | set(cfg) if k not in NON_RESULT_KEYS and old.get(k) != cfg.get(k))
+            raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")
+    elif not cfg.get("resume"):
+        for old_trial in sorted((run_dir / "trials").glob("trial_*")):
+            old_trial.unlink()
+    dio.write_text(config_path, yaml.safe_dump(cfg, sort_keys=False))
+    launch = Path(launch_dir) if launch_dir is not None else Path.cwd()
+    cache_dir = Path(cfg["cache_dir"]) if cfg.get("cache_dir") else launch / ".cache" / "prelearn"
+
+    episodes = params.budget(method.family)
+    trials = cfg["trials"]
+    finished: dict[int, dict] = {}
+    todo = []
+    for i in range(trials):
+        rec = load_records(run_dir, i) if cfg.get("resume") else None
+        if rec is not None and len(rec["steps"]) == episodes:
+            finished[i] = rec
+        else:
+            todo.append(i)
+    if finished:
+        log(f"resuming {run_dir}: {len(finished)} of {trials} trials already finished")
+    neural = None
+    if backend == "mlp":
+        from deepcq import neural
+
+        neural_cfg = neural.MLPConfig(**{k: v for k, v in cfg["backend"].items() if k != "name"})
+    shared_pre = None
+    if method.prelearns and not params.prelearn.per_trial and todo:
+        shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)
+    bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend} {game.name}", unit="ep",
+               disable=not cfg.get("progress", True), leave=False)
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        for i in todo:
+            seed = cfg["seed"] + i
+            pre = shared_pre
+            if method.prelearns and pre is None:
+                pre = cached_prelearn(game, params.prelearn, seed, cache_dir)
+            if backend == "mlp":
+                result = neural.run_trial(game, method, params, seed, neural_cfg, pre=pre, progress=bar.update)
+            else:
+                result = run_trial(game, method, params, seed, pre=pre, progress=bar.update,
+                                   memory_limit=int(cfg.get("memory_limit", 4 * 2**30)))
+            save_trial(run_dir, i, result, backend)
+            finished[i] = load_records(run_dir, i)
+    except KeyboardInterrupt:
+        interrupted = True
+        log(f"interrupted: {len(finished)} of {trials} trials finished and kept; rerun with resume=true to continue")
+    finally:
+        bar.close()
+    records = [finished[i] for i in sorted(finished)]
+    if not records:
+        raise SystemExit(130)
+    dio.write_text(run_dir / "episodes.csv", episodes_csv(records))
+    summary = summarize(records, game.n_agents)
+    summary.update({
+        "method": method.name, "switches": method.switches(), "env": game.name, "backend": backend,
+        "seed": cfg["seed"], "trials": trials, "episodes": episodes, "complete": len(records) == trials,
+        "wall_s": time.perf_counter() - t0, "n_agents": game.n_agents,
+    })
+    dio.write_json(run_dir / "summary.json", summary)
+    if interrupted:
+        raise SystemExit(130)
+    return summary

@@ -1,0 +1,41 @@
+"""Hydra entry point: python train.py method=gpcqwu backend=tabular|mlp env=isr seed=3
+
+Sweeps: python train.py -m method=cq,gpcq seed=0,1   (parallel through the joblib launcher;
+add hydra/launcher=submitit_slurm for a Slurm cluster).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from deepcq.cli import precheck_overrides
+
+CONFIG_DIR = "configs"
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
+def main(cfg: DictConfig) -> dict:
+    from hydra.core.hydra_config import HydraConfig
+
+    from deepcq.run import ConfigError, run
+
+    run_dir = HydraConfig.get().runtime.output_dir
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    try:
+        summary = run(plain, run_dir, launch_dir=hydra.utils.get_original_cwd())
+    except (ConfigError, MemoryError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    shown = {k: v for k, v in summary.items() if k != "curve"}
+    print(json.dumps(shown, indent=1, default=str))
+    print(f"run directory: {run_dir}")
+    return summary
+
+
+if __name__ == "__main__":
+    precheck_overrides(sys.argv[1:], CONFIG_DIR)
+    main()

@@ -38,7 +38,5 @@ hydra:
   sweep:
     dir: outputs/${experiment.name}
     subdir: ${env.name}/${method.name}-${backend.name}-seed${seed}
-  launcher:
-    n_jobs: -1
   job:
     chdir: false

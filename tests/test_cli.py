@@ -1,0 +1,156 @@
+"""The Hydra CLI and the run directory: outputs, determinism, errors, resume, launchers, evaluate."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from deepcq import run as runmod
+from deepcq.methods import METHODS
+
+ROOT = Path(__file__).resolve().parents[1]
+GAMES = ["tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3"] + [f"pursuit{i}" for i in range(1, 8)]
+
+
+def config(*overrides: str) -> dict:
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "configs")):
+        cfg = compose(config_name="config", overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def train(tmp_path: Path, *overrides: str, check=True) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "train.py", f"hydra.run.dir={tmp_path}", f"cache_dir={tmp_path / 'cache'}",
+           "progress=false", *overrides]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    if check:
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+TINY = ("experiment=quick", "trials=2", "episodes=30", "prelearn.episodes=200", "max_steps=300")
+
+
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_method_runs_on_every_game(tmp_path, method):
+    for game in GAMES:
+        out = tmp_path / game
+        summary = runmod.run(config(f"method={method}", f"env={game}", *TINY, f"cache_dir={tmp_path / 'c'}",
+                                    "progress=false"), out, log=lambda *_: None)
+        assert (out / "episodes.csv").exists() and (out / "summary.json").exists() and (out / "config.yaml").exists()
+        assert sorted(p.name for p in (out / "trials").iterdir()) == ["trial_000.npz", "trial_001.npz"]
+        for key in ("steps_mean", "steps_std", "finished_share", "augmented_mean", "augmented_std",
+                    "augmented_per_agent", "agent_steps_per_s", "wall_s", "seed", "switches"):
+            assert key in summary, key
+        assert summary["switches"] == METHODS[method].switches()
+        lines = (out / "episodes.csv").read_text().splitlines()
+        assert len(lines) == 1 + 2 * 30
+
+
+def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(a, "method=gpcqbd", "env=isr", "seed=7", *TINY)
+    train(b, "method=gpcqbd", "env=isr", "seed=7", *TINY)
+    assert (a / "episodes.csv").read_bytes() == (b / "episodes.csv").read_bytes()
+    summary = json.loads((a / "summary.json").read_text())
+    assert summary["seed"] == 7 and summary["method"] == "gpcqbd" and summary["trials"] == 2
+    with np.load(a / "trials" / "trial_000.npz") as z:
+        assert {"table_q", "table_aug_pairs", "table_aug_q"} <= set(z.files)
+    c = tmp_path / "c"
+    train(c, "method=gpcqbd", "env=isr", "seed=8", *TINY)
+    assert (a / "episodes.csv").read_bytes() != (c / "episodes.csv").read_bytes()
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("method=nope", "Could not find 'method/nope'; allowed: cq,"),
+    ("epsilon=1.5", "epsilon must be in [0, 1], got 1.5"),
+    ("episodes=-3", "episodes must be a positive integer, got -3"),
+    ("no_such_key=1", "unknown config key 'no_such_key'"),
+    ("env=atlantis", "Could not find 'env/atlantis'"),
+    ("max_steps=0", "max_steps must be a positive integer, got 0"),
+])
+def test_bad_values_fail_with_one_line(tmp_path, override, expected):
+    proc = train(tmp_path, "experiment=quick", override, check=False)
+    assert proc.returncode != 0
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1, proc.stderr
+    assert expected in err[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_interrupt_keeps_finished_trials_and_resume_continues(tmp_path, monkeypatch):
+    cfg = config("method=gpcq", "env=tunnel_to_goal", "experiment=quick", "trials=3", "episodes=40",
+                 "prelearn.episodes=200", f"cache_dir={tmp_path / 'c'}", "progress=false")
+    full = runmod.run(cfg, tmp_path / "full", log=lambda *_: None)
+    calls = []
+    real = runmod.run_trial
+
+    def flaky(*args, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(runmod, "run_trial", flaky)
+    with pytest.raises(SystemExit):
+        runmod.run(cfg, tmp_path / "cut", log=lambda *_: None)
+    partial = json.loads((tmp_path / "cut" / "summary.json").read_text())
+    assert partial["trials_done"] == 2 and partial["complete"] is False
+    monkeypatch.setattr(runmod, "run_trial", real)
+    resumed = runmod.run(dict(cfg, resume=True), tmp_path / "cut", log=lambda *_: None)
+    assert resumed["complete"] and resumed["trials_done"] == 3
+    assert (tmp_path / "cut" / "episodes.csv").read_bytes() == (tmp_path / "full" / "episodes.csv").read_bytes()
+    with pytest.raises(runmod.ConfigError, match="different settings"):
+        runmod.run(dict(cfg, resume=True, epsilon=0.2), tmp_path / "cut", log=lambda *_: None)
+
+
+def test_prelearning_cache_is_keyed_by_parameters(tmp_path):
+    from deepcq.envs.game import maze_game
+    from deepcq.params import Prelearn
+
+    game = maze_game("isr")
+    a = runmod.cached_prelearn(game, Prelearn(episodes=100), 0, tmp_path)
+    b = runmod.cached_prelearn(game, Prelearn(episodes=100), 0, tmp_path)
+    c = runmod.cached_prelearn(game, Prelearn(episodes=100, epsilon=0.5), 0, tmp_path)
+    assert len(list(tmp_path.iterdir())) == 2
+    assert np.array_equal(a.q, b.q) and not np.array_equal(a.q, c.q)
+    other = maze_game("isr", rewards={"collision": -5})
+    runmod.cached_prelearn(other, Prelearn(episodes=100), 0, tmp_path)
+    assert len(list(tmp_path.iterdir())) == 3
+
+
+def test_submitit_local_launcher_sweep(tmp_path):
+    cmd = [sys.executable, "train.py", "-m", "hydra/launcher=submitit_local", f"hydra.sweep.dir={tmp_path}",
+           "hydra.sweep.subdir=${method.name}", "method=cq,gpcq", *TINY, f"cache_dir={tmp_path / 'c'}",
+           "progress=false"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for m in ("cq", "gpcq"):
+        assert json.loads((tmp_path / m / "summary.json").read_text())["method"] == m
+
+
+def test_joblib_sweep_runs_in_parallel_dirs(tmp_path):
+    cmd = [sys.executable, "train.py", "-m", f"hydra.sweep.dir={tmp_path}", "method=independent,jsq",
+           "seed=0,1", *TINY, f"cache_dir={tmp_path / 'c'}", "progress=false", "hydra.launcher.n_jobs=2"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    dirs = sorted(p.parent.name for p in tmp_path.glob("*/*/summary.json"))
+    assert dirs == ["independent-tabular-seed0", "independent-tabular-seed1", "jsq-tabular-seed0", "jsq-tabular-seed1"]
+
+
+def test_evaluate_prints_board_and_steps(tmp_path):
+    train(tmp_path, "method=gpcq", "env=tunnel_to_goal", "experiment=quick", "trials=1", "episodes=1500",
+          "prelearn.episodes=3000")
+    proc = subprocess.run([sys.executable, "-m", "deepcq.evaluate", str(tmp_path)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "+-+-+-+-+-+" in proc.stdout and "step 1:" in proc.stdout and "[Q_k]" in proc.stdout
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith("steps: ") and "(finished)" in last
+    assert int(last.split()[1]) <= 14

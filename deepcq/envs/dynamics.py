@@ -24,7 +24,7 @@ def _shares_goal(goals, i, j, cell):
 
 
 @njit(cache=True)
-def resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, bumped):
+def resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, bumped, prop, moving, stopped):
     """Resolve one simultaneous move of all agents (BEHAVIOUR.md 2, rules 1-6).
 
     Writes the resulting cells into ``new_pos``; ``collided[i]`` is set for every agent that takes
@@ -33,10 +33,9 @@ def resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, b
     block others unless they stand on a goal the mover shares.
     """
     n = pos.shape[0]
-    prop = np.empty(n, dtype=np.int64)
-    moving = np.zeros(n, dtype=np.bool_)
-    stopped = np.zeros(n, dtype=np.bool_)
     for i in range(n):
+        moving[i] = False
+        stopped[i] = False
         collided[i] = False
         bumped[i] = False
         new_pos[i] = pos[i]
@@ -105,9 +104,21 @@ def joint_step(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_p
     the episode ended (every agent on its goal; pursuit: every agent touching the target).
     """
     n = pos.shape[0]
-    bumped = np.empty(n, dtype=np.bool_)
-    resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, bumped)
-    acted = active.copy()
+    return joint_step_into(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, step_reward, collided,
+                           np.empty(n, dtype=np.int64), np.empty((4, n), dtype=np.bool_))
+
+
+@njit(cache=True)
+def joint_step_into(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, step_reward, collided,
+                    scratch_int, scratch_bool):
+    """:func:`joint_step` with caller-provided scratch (``int64[n]``, ``bool[4, n]``) for hot loops."""
+    n = pos.shape[0]
+    bumped = scratch_bool[0]
+    acted = scratch_bool[3]
+    resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, bumped, scratch_int,
+                  scratch_bool[1], scratch_bool[2])
+    for i in range(n):
+        acted[i] = active[i]
     for i in range(n):
         if not acted[i]:
             step_reward[i] = 0.0

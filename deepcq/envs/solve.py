@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from deepcq.envs.dynamics import joint_step
+from deepcq.envs.dynamics import joint_step_into
 from deepcq.envs.game import Game
 
 #: Joint searches larger than this many joint positions are refused (memory and time).
@@ -35,6 +35,8 @@ def _bfs_joint(nbr, cell_rc, goals, target, rewards, starts, n_cells):
     new_pos = np.empty(n, dtype=np.int64)
     reward = np.empty(n, dtype=np.float64)
     collided = np.empty(n, dtype=np.bool_)
+    scratch_i = np.empty(n, dtype=np.int64)
+    scratch_b = np.empty((4, n), dtype=np.bool_)
     n_joint = 4**n
     while head < tail:
         code = queue[head]
@@ -50,7 +52,8 @@ def _bfs_joint(nbr, cell_rc, goals, target, rewards, starts, n_cells):
             for i in range(n):
                 actions[i] = a % 4
                 a //= 4
-            done = joint_step(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, reward, collided)
+            done = joint_step_into(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, reward,
+                                   collided, scratch_i, scratch_b)
             if done:
                 return d + 1
             nc = encode(pos)

@@ -9,12 +9,36 @@ mid-episode when a sparse table needs to grow and be called again to continue.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import sys
+
 import numpy as np
 from numba import njit
+from numba.core import config as numba_config
 
 from deepcq.detector import push, significant
-from deepcq.envs.dynamics import joint_step, local_state
+from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.tabular import sparse
+
+
+def dependency_cache_dir(*modules) -> str:
+    """A numba cache folder named after the source of ``modules``.
+
+    numba's cache (``cache=True``) is invalidated only by changes to the file of the cached function,
+    yet a compiled loop embeds every compiled function it calls: after an edit of the detector or the
+    dynamics it would keep running the old code.  Decorating under a folder keyed on the callees'
+    source makes such an edit compile afresh.
+    """
+    digest = hashlib.sha256(b"".join(open(m.__file__, "rb").read() for m in modules)).hexdigest()[:16]
+    base = numba_config.CACHE_DIR or os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
+    return os.path.join(base, f"deps-{digest}")
+
+
+_user_cache_dir = numba_config.CACHE_DIR
+numba_config.CACHE_DIR = dependency_cache_dir(
+    sys.modules[__name__], sys.modules[push.__module__], sys.modules[joint_step_into.__module__], sparse
+)
 
 # status codes of the multi-agent loops
 FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS = 0, 1, 2
@@ -86,6 +110,8 @@ def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement,
     new_pos = np.empty(1, dtype=np.int64)
     reward = np.empty(1, dtype=np.float64)
     collided = np.empty(1, dtype=np.bool_)
+    scratch_i = np.empty(1, dtype=np.int64)
+    scratch_b = np.empty((4, 1), dtype=np.bool_)
     goals = np.full(1, goal, dtype=np.int64)
     starts = np.full(1, start, dtype=np.int64)
     n_actions = q.shape[1]
@@ -99,7 +125,8 @@ def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement,
             else:
                 a = greedy(q[s])
             actions[0] = a
-            done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+            done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                                   scratch_i, scratch_b)
             t += 1
             r = reward[0]
             row = s * n_actions + a
@@ -163,6 +190,8 @@ def cq_run(
     new_pos = np.empty(n, dtype=np.int64)
     reward = np.empty(n, dtype=np.float64)
     collided = np.empty(n, dtype=np.bool_)
+    scratch_i = np.empty(n, dtype=np.int64)
+    scratch_b = np.empty((4, n), dtype=np.bool_)
     n_match = np.zeros(n, dtype=np.int64)
     match_agent = np.empty((n, n), dtype=np.int64)
     match_row = np.empty((n, n), dtype=np.int64)
@@ -218,7 +247,8 @@ def cq_run(
                 else:
                     pick = rand_int(n_match[k])
                     actions[k] = greedy(aug_q[match_row[k, pick]])
-        done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                                   scratch_i, scratch_b)
         ep[EP_T] += 1
         for i in range(n):
             s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -338,6 +368,8 @@ def baseline_run(
     new_pos = np.empty(n, dtype=np.int64)
     reward = np.empty(n, dtype=np.float64)
     collided = np.empty(n, dtype=np.bool_)
+    scratch_i = np.empty(n, dtype=np.int64)
+    scratch_b = np.empty((4, n), dtype=np.bool_)
     acted = np.empty(n, dtype=np.bool_)
     s = np.empty(n, dtype=np.int64)
     s_new = np.empty(n, dtype=np.int64)
@@ -373,7 +405,8 @@ def baseline_run(
                         actions[k] = greedy(q[k, sk])
             for i in range(n):
                 acted[i] = active[i]
-            done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+            done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                                   scratch_i, scratch_b)
             t += 1
             for i in range(n):
                 s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -404,3 +437,6 @@ def baseline_run(
                 for i in range(n):
                     out_returns[e, i] = ret[i]
                 break
+
+
+numba_config.CACHE_DIR = _user_cache_dir  # only this module's loops are cached under the keyed folder

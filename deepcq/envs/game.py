@@ -173,5 +173,5 @@ def pursuit_game(pattern: int | None = 0, size: int = 7, n_agents: int | None = 
     agents, target = PURSUIT_PATTERNS[pattern]
     if n_agents is not None and n_agents != len(agents):
         raise ValueError(f"pursuit pattern {pattern} has {len(agents)} agents, got n_agents={n_agents}")
-    return Game(name=f"pursuit{pattern}", starts=np.array([cell_index[r, c] for r, c in agents], dtype=np.int64),
+    return Game(name=f"pursuit_id{pattern}", starts=np.array([cell_index[r, c] for r, c in agents], dtype=np.int64),
                 goals=np.full(len(agents), -1, np.int64), target=int(cell_index[target]), **base)

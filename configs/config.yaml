@@ -30,6 +30,8 @@ prelearn:
 memory_limit: 4294967296  # bytes; JSQ/JSAQ refuse larger tables before allocating
 resume: false          # continue a run in the same directory, keeping finished trials
 progress: true         # progress bar
+save_tables: all       # learned tables in trials/*.npz: all trials, first (trial 0 only) or none
+episodes_csv: true     # write episodes.csv (per-episode records are in trials/*.npz either way)
 cache_dir: null        # prelearned tables cache; null: .cache/prelearn under the launch directory
 
 hydra:

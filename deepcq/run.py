@@ -32,7 +32,7 @@ from deepcq.tabular.learner import Prelearned, TrialResult, prelearn, run_trial
 
 RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
-NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials")
+NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv")
 LAST = 100  # episodes that make up the thesis's final statistics
 
 
@@ -76,6 +76,8 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
             raise ValueError(f"trials must be a positive integer, got {cfg.get('trials')!r}")
         if not isinstance(cfg.get("seed"), int) or cfg["seed"] < 0:
             raise ValueError(f"seed must be a non-negative integer, got {cfg.get('seed')!r}")
+        if cfg.get("save_tables", "all") not in ("all", "first", "none"):
+            raise ValueError(f"save_tables must be all, first or none, got {cfg.get('save_tables')!r}")
         backend = cfg["backend"]["name"]
         if backend not in ("tabular", "mlp"):
             raise ValueError(f"unknown backend {backend!r}; allowed: tabular, mlp")
@@ -113,10 +115,12 @@ def trial_path(run_dir: Path, i: int) -> Path:
     return run_dir / "trials" / f"trial_{i:03d}.npz"
 
 
-def save_trial(run_dir: Path, i: int, result: TrialResult, backend: str) -> None:
+def save_trial(run_dir: Path, i: int, result: TrialResult, backend: str, save_tables: str = "all") -> None:
     records = {f: getattr(result, f) for f in RECORD_FIELDS}
     records["wall_s"] = np.array(result.wall_s)
-    if backend == "tabular":
+    if save_tables == "none" or (save_tables == "first" and i > 0):
+        dio.savez(trial_path(run_dir, i), **records)
+    elif backend == "tabular":
         dio.savez(trial_path(run_dir, i), **records, **{f"table_{k}": v for k, v in result.tables.items()})
     else:
         dio.torch_save(trial_path(run_dir, i).with_suffix(".pt"), result.tables)
@@ -241,7 +245,7 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
             else:
                 result = run_trial(game, method, params, seed, pre=pre, progress=bar.update,
                                    memory_limit=int(cfg.get("memory_limit", 4 * 2**30)))
-            save_trial(run_dir, i, result, backend)
+            save_trial(run_dir, i, result, backend, cfg.get("save_tables", "all"))
             finished[i] = load_records(run_dir, i)
     except KeyboardInterrupt:
         interrupted = True
@@ -251,7 +255,8 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
     records = [finished[i] for i in sorted(finished)]
     if not records:
         raise SystemExit(130)
-    dio.write_text(run_dir / "episodes.csv", episodes_csv(records))
+    if cfg.get("episodes_csv", True):
+        dio.write_text(run_dir / "episodes.csv", episodes_csv(records))
     summary = summarize(records, game.n_agents)
     summary.update({
         "method": method.name, "switches": method.switches(), "env": game.name, "backend": backend,

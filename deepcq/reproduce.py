@@ -1,0 +1,144 @@
+"""The thesis's evaluation as one command: every method on every game, with the thesis's protocol.
+
+    python -m deepcq.reproduce [trials=50] [games=isr,cmu] [methods=cq,gpcq] [jobs=2] [max_steps=10000]
+
+Each (method, game) cell is a normal run directory (the same one ``train.py experiment=thesis``
+writes: ``outputs/thesis/<game>/<method>-tabular-seed0``), run through :func:`deepcq.run.run`.
+Cells run in parallel over the local cores (joblib processes), heaviest first; a finished cell is
+skipped when rerun and an unfinished one resumes from its finished trials.  The wall time of the
+last run that covered every cell is kept in ``outputs/thesis/reproduce.json`` for the report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from deepcq import io as dio
+from deepcq.methods import BASELINES, CQ_FAMILY
+
+ROOT = Path(__file__).resolve().parents[1]
+MAZES = ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3")
+THESIS_PURSUIT = tuple(f"pursuit{i}" for i in range(1, 8))
+EXTRA_PURSUIT = ("pursuit_id3", "pursuit_id5", "pursuit_id9")  # the original's patterns the thesis did not use
+GAMES = MAZES + THESIS_PURSUIT + EXTRA_PURSUIT
+METHODS = BASELINES + CQ_FAMILY
+#: Rough relative cost of a cell (for scheduling the heaviest first).
+_HEAVY = {("jsaq", "cmu"): 40, ("jsaq", "tunnel_to_goal3"): 30, ("jsq", "tunnel_to_goal3"): 15, ("jsq", "cmu"): 12}
+
+
+def env_overrides(game: str) -> list[str]:
+    if game.startswith("pursuit_id"):
+        return ["env=pursuit", f"env.pattern={int(game[len('pursuit_id'):])}", f"env.name={game}"]
+    return [f"env={game}"]
+
+
+def cell_config(method: str, game: str, trials: int, extra: list[str]) -> dict:
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    overrides = [f"method={method}", *env_overrides(game), "experiment=thesis", f"trials={trials}",
+                 "progress=false", "resume=true", "save_tables=first", "episodes_csv=false",
+                 f"cache_dir={ROOT / '.cache' / 'prelearn'}", *extra]
+    with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "configs")):
+        cfg = compose(config_name="config", overrides=overrides)
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def cell_dir(out: Path, method: str, game: str, seed: int = 0) -> Path:
+    return out / game / f"{method}-tabular-seed{seed}"
+
+
+def is_done(run_dir: Path, trials: int) -> bool:
+    path = run_dir / "summary.json"
+    if not path.exists():
+        return False
+    s = json.loads(path.read_text())
+    return bool(s.get("complete")) and s.get("trials") == trials
+
+
+def run_cell(method: str, game: str, trials: int, out: str, extra: list[str]) -> tuple[str, str, float]:
+    """Run one cell in this process (numba single-threaded)."""
+    from deepcq.run import run
+
+    cfg = cell_config(method, game, trials, extra)
+    t0 = time.perf_counter()
+    run(cfg, cell_dir(Path(out), method, game, cfg["seed"]), log=lambda *_: None)
+    return method, game, time.perf_counter() - t0
+
+
+def _cost(method: str, game: str) -> float:
+    if (method, game) in _HEAVY:
+        return _HEAVY[(method, game)]
+    if method in ("gcq", "gpcq") and game in ("pursuit5", "pursuit6", "pursuit7", "pursuit_id5", "pursuit_id9"):
+        return 35  # deadlocked episodes run to the cap
+    return 1
+
+
+def parse_args(argv: list[str]) -> dict:
+    opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(METHODS), "jobs": str(os.cpu_count() or 1),
+            "out": str(ROOT / "outputs" / "thesis")}
+    extra = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep:
+            raise ValueError(f"argument {arg!r} is not key=value; allowed keys: {', '.join(opts)}, or any train.py override")
+        if key in opts:
+            opts[key] = value
+        else:
+            extra.append(arg)
+    try:
+        trials, jobs = int(opts["trials"]), int(opts["jobs"])
+    except ValueError:
+        raise ValueError(f"trials and jobs must be integers, got trials={opts['trials']!r} jobs={opts['jobs']!r}") from None
+    if trials < 1 or jobs < 1:
+        raise ValueError(f"trials and jobs must be >= 1, got trials={trials} jobs={jobs}")
+    games = [g for g in opts["games"].split(",") if g]
+    methods = [m for m in opts["methods"].split(",") if m]
+    for g in games:
+        if g not in GAMES:
+            raise ValueError(f"unknown game {g!r}; allowed: {', '.join(GAMES)}")
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
+    return {"trials": trials, "jobs": jobs, "games": games, "methods": methods, "out": Path(opts["out"]), "extra": extra}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parse_args(sys.argv[1:] if argv is None else argv)
+        from deepcq.run import check_config
+
+        check_config(cell_config(args["methods"][0], args["games"][0], args["trials"], args["extra"]))  # fail early
+    except Exception as exc:  # one line, whatever Hydra or we raised
+        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    from joblib import Parallel, delayed
+    from tqdm import tqdm
+
+    cells = [(m, g) for g in args["games"] for m in args["methods"]]
+    todo = [c for c in cells if not is_done(cell_dir(args["out"], *c), args["trials"])]
+    todo.sort(key=lambda c: -_cost(*c))
+    print(f"{len(cells)} cells, {len(cells) - len(todo)} already finished, {len(todo)} to run on {args['jobs']} jobs")
+    t0 = time.perf_counter()
+    results = Parallel(n_jobs=args["jobs"], return_as="generator_unordered")(
+        delayed(run_cell)(m, g, args["trials"], str(args["out"]), args["extra"]) for m, g in todo
+    )
+    for method, game, seconds in tqdm(results, total=len(todo), desc="cells", unit="cell"):
+        tqdm.write(f"{method:12s} {game:16s} {seconds:8.1f} s")
+    wall = time.perf_counter() - t0
+    full = set(args["games"]) == set(GAMES) and set(args["methods"]) == set(METHODS)
+    print(f"wall time {wall:.0f} s for {len(todo)} cells")
+    if full and len(todo) == len(cells):
+        dio.write_json(args["out"] / "reproduce.json", {
+            "wall_s": wall, "trials": args["trials"], "jobs": args["jobs"], "cells": len(cells),
+            "extra": args["extra"], "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
+        })
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

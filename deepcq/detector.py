@@ -28,6 +28,17 @@ def t_threshold(window: int, p_th: float) -> float:
 def t_statistic(buf, mu):
     """One-sample t statistic of ``buf`` against ``mu``: +-inf for a constant window != mu, nan if == mu."""
     n = buf.shape[0]
+    # a constant window is compared by value: summing 20 copies of e.g. 0.1 leaves a rounding
+    # residue that would otherwise make "equal to mu" look significant (BEHAVIOUR.md 5.3)
+    constant = True
+    for i in range(1, n):
+        if buf[i] != buf[0]:
+            constant = False
+            break
+    if constant:
+        if buf[0] == mu:
+            return np.nan
+        return np.inf if buf[0] > mu else -np.inf
     mean = 0.0
     for i in range(n):
         mean += buf[i]

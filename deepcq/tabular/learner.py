@@ -47,6 +47,11 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
                          params.episodes, params.epsilon, params.alpha, params.gamma, q, buf, count, st)
         seen = np.minimum(count, window)
         er = np.where(seen > 0, buf.sum(axis=1) / np.maximum(seen, 1), 0.0)  # unseen slots of buf are 0
+        # a constant window's ER is exactly its value (the detector compares constant windows with ER
+        # by equality; summing e.g. 0.1 twenty times leaves a rounding residue)
+        filled = np.arange(window) < seen[:, None]
+        constant = (seen > 0) & np.all(~filled | (buf == buf[:, :1]), axis=1)
+        er = np.where(constant, buf[:, 0], er)
         qs.append(q)
         ers.append(er.reshape(game.n_states, 4))
         ns.append(seen.reshape(game.n_states, 4))
@@ -163,6 +168,7 @@ class CQLearner:
         base = int(st.ep[kernels.EP_INDEX])
         st.ep[kernels.EP_INDEX] = 0
         start_cells = game.starts if len(game.starts) else np.zeros(n, np.int64)
+        used_before = int(st.aug_used[0])
         t0 = time.perf_counter()
         done = 0
         while done < episodes:
@@ -185,6 +191,8 @@ class CQLearner:
                 progress(end - done)
             done = end
         st.ep[kernels.EP_INDEX] = base + episodes
+        # the loop numbers episodes from 0 within this call: make "episode opened" absolute
+        st.aug_meta[used_before : st.aug_used[0], 4] += base
         return TrialResult(*out, tables=st.tables(), wall_s=time.perf_counter() - t0)
 
 

@@ -1,0 +1,318 @@
+"""Throughput of the learners, in agent-steps per second: ``python -m deepcq.bench``.
+
+``python -m deepcq.bench [--json PATH] [--methods M ...] [--envs E ...] [--episodes N] [--backends B ...]``
+
+For every backend, method and game it times the multi-agent phase (``phase="multi"``) and, once per
+game, prelearning (``phase="prelearn"``, shared by the six CQ-family methods: its record's method is
+``"cq-family"``).  ``agent_steps`` = joint steps times the number of agents that play them
+(:attr:`TrialResult.agent_steps`; prelearning has one agent per run).  Every compiled loop is run
+once on a tiny budget first, so compile and cache-load time are excluded; short runs are repeated and
+the median is reported.  The process is pinned to one CPU (the loops are single-threaded anyway).
+
+Output (``--json PATH``): JSON lines, one record per measurement, with exactly the keys
+``method, env, backend, phase, agent_steps, seconds, agent_steps_per_s``.  ``backend`` is
+``"tabular"`` for the compiled loops and ``"tabular-python"`` for the same loops run as plain Python
+(``NUMBA_DISABLE_JIT=1`` in a subprocess) on the first episodes of the same seed; the table prints
+the two side by side with the speed-up, measured on those same episodes.
+
+Backends are functions in :data:`BACKENDS` (``name -> fn(games, methods, options) -> records``);
+a neural backend (``mlp``) is added by registering one more function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from deepcq.envs.game import THESIS_PURSUIT_IDS, Game, maze_game, pursuit_game
+from deepcq.envs.layout import BUILTIN_LAYOUTS
+from deepcq.methods import CQ_FAMILY, METHODS, get_method
+from deepcq.params import Params, Prelearn
+from deepcq.tabular.learner import Prelearned, TrialResult, prelearn, run_baseline, run_cq
+
+RECORD_KEYS = ("method", "env", "backend", "phase", "agent_steps", "seconds", "agent_steps_per_s")
+PHASES = ("prelearn", "multi")
+DEFAULT_ENVS = ("isr", "cmu", "tunnel_to_goal")
+PRELEARN_METHOD = "cq-family"
+TARGET_PER_S = 1_000_000  # multi-agent phase, CQ family, isr and cmu, one core
+TARGET_ENVS = ("isr", "cmu")
+
+
+def record(method: str, env: str, backend: str, phase: str, agent_steps: int, seconds: float) -> dict:
+    if phase not in PHASES:
+        raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
+    return {"method": method, "env": env, "backend": backend, "phase": phase, "agent_steps": int(agent_steps),
+            "seconds": float(seconds), "agent_steps_per_s": float(agent_steps / seconds) if seconds > 0 else float("inf")}
+
+
+def game_by_name(name: str) -> Game:
+    """A built-in maze (``isr``, ``cmu``, ...) or a thesis pursuit pattern (``pursuit1`` .. ``pursuit7``)."""
+    if name in BUILTIN_LAYOUTS:
+        return maze_game(name)
+    if name.startswith("pursuit") and name[7:].isdigit() and int(name[7:]) in THESIS_PURSUIT_IDS:
+        return pursuit_game(THESIS_PURSUIT_IDS[int(name[7:])])
+    allowed = ", ".join(BUILTIN_LAYOUTS + tuple(f"pursuit{i}" for i in THESIS_PURSUIT_IDS))
+    raise ValueError(f"unknown env {name!r}; allowed: {allowed}")
+
+
+def _timed(fn: Callable[[], int], repeat: int, min_seconds: float) -> tuple[int, float]:
+    """Run ``fn`` (returns agent-steps) once, again up to ``repeat`` times while runs are short; median time."""
+    times, steps = [], None
+    while True:
+        t0 = time.perf_counter()
+        n = fn()
+        times.append(time.perf_counter() - t0)
+        if steps is not None and n != steps:
+            raise RuntimeError(f"a repeated run gave {n} agent-steps, the first {steps}: not deterministic")
+        steps = n
+        if len(times) >= repeat or sum(times) >= min_seconds:
+            return steps, statistics.median(times)
+
+
+def _prelearn_steps(pre: Prelearned) -> int:
+    return int(pre.steps.sum())
+
+
+def _multi(game: Game, method: str, params: Params, pre: Prelearned | None, seed: int, episodes: int) -> TrialResult:
+    m = get_method(method)
+    if m.prelearns:
+        return run_cq(game, m, params, pre, seed, episodes=episodes)
+    return run_baseline(game, m, params, seed, episodes=episodes)
+
+
+def _first_episodes(steps: np.ndarray, n_agents: int, budget: int) -> int:
+    """Fewest leading episodes whose agent-steps reach ``budget`` (all of them if they never do)."""
+    cum = np.cumsum(steps) * n_agents
+    return int(min(len(steps), np.searchsorted(cum, budget) + 1))
+
+
+def bench_tabular(games: dict[str, Game], methods: list[str], opts: argparse.Namespace) -> list[dict]:
+    """The compiled loops, plus (unless ``--no-python``) the same loops as plain Python."""
+    seed = opts.seed
+    params = Params(prelearn=Prelearn(episodes=opts.prelearn_episodes))
+    # warm-up: compile (or load from cache) every loop before any timing
+    warm = maze_game("tunnel_to_goal", max_steps=50)
+    warm_pre = prelearn(warm, Prelearn(episodes=5), seed)
+    for m in methods:
+        _multi(warm, m, Params(), warm_pre, seed, 3)
+    records, python_jobs = [], []
+    for env, game in games.items():
+        pre = None
+        if any(get_method(m).prelearns for m in methods):
+            holder = {}
+
+            def run_pre():
+                holder["pre"] = prelearn(game, params.prelearn, seed)
+                return _prelearn_steps(holder["pre"])
+
+            steps, sec = _timed(run_pre, opts.repeat, opts.min_seconds)
+            pre = holder["pre"]
+            records.append(record(PRELEARN_METHOD, env, "tabular", "prelearn", steps, sec))
+            if opts.python:
+                n_ep = _first_episodes(pre.steps.reshape(-1)[: pre.steps.shape[1]], 1, opts.python_steps)
+                short = Prelearn(episodes=n_ep)
+                c_steps, c_sec = _timed(lambda: _prelearn_steps(prelearn(game, short, seed)), 1000, 0.05)
+                python_jobs.append({"env": env, "method": PRELEARN_METHOD, "phase": "prelearn", "episodes": n_ep,
+                                    "compiled": record(PRELEARN_METHOD, env, "tabular", "prelearn", c_steps, c_sec)})
+        for m in methods:
+            family = get_method(m).family
+            episodes = opts.episodes if opts.episodes is not None else params.budget(family)
+            holder = {}
+
+            def run_multi():
+                holder["res"] = _multi(game, m, params, pre, seed, episodes)
+                return holder["res"].agent_steps
+
+            steps, sec = _timed(run_multi, opts.repeat, opts.min_seconds)
+            records.append(record(m, env, "tabular", "multi", steps, sec))
+            if opts.python:
+                n_ep = _first_episodes(holder["res"].steps, game.n_agents, opts.python_steps)
+                c_steps, c_sec = _timed(lambda: _multi(game, m, params, pre, seed, n_ep).agent_steps, 1000, 0.05)
+                python_jobs.append({"env": env, "method": m, "phase": "multi", "episodes": n_ep,
+                                    "compiled": record(m, env, "tabular", "multi", c_steps, c_sec)})
+        if pre is not None:
+            for job in python_jobs:
+                if job["env"] == env:
+                    job["pre"] = {k: getattr(pre, k) for k in ("q", "er", "er_n", "steps")}
+    if opts.python and python_jobs:
+        records += _python_records(python_jobs, params, seed, opts)
+    return records
+
+
+def _python_records(jobs: list[dict], params: Params, seed: int, opts) -> list[dict]:
+    """Run the same loops with ``NUMBA_DISABLE_JIT=1`` in one subprocess; check they agree with the compiled ones."""
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = []
+        for i, job in enumerate(jobs):
+            pre_path = None
+            if "pre" in job and job["phase"] == "multi" and get_method(job["method"]).prelearns:
+                pre_path = os.path.join(tmp, f"pre{i}.npz")
+                np.savez(pre_path, **job["pre"])
+            spec.append({k: job[k] for k in ("env", "method", "phase", "episodes")} | {"pre": pre_path})
+        spec_path = os.path.join(tmp, "jobs.json")
+        Path(spec_path).write_text(json.dumps({"jobs": spec, "seed": seed, "prelearn_episodes": params.prelearn.episodes}))
+        env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+        proc = subprocess.run([sys.executable, "-m", "deepcq.bench", "--python-worker", spec_path], env=env,
+                              capture_output=True, text=True, timeout=opts.python_timeout)
+        if proc.returncode != 0:
+            raise RuntimeError(f"plain-Python worker failed: {proc.stderr.strip().splitlines()[-1:]}")
+        results = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = []
+    for job, res in zip(jobs, results, strict=True):
+        if res["agent_steps"] != job["compiled"]["agent_steps"]:
+            raise RuntimeError(f"{job['method']} on {job['env']}: plain Python ran {res['agent_steps']} agent-steps, "
+                               f"compiled {job['compiled']['agent_steps']}: the two paths disagree")
+        rec = record(job["method"], job["env"], "tabular-python", job["phase"], res["agent_steps"], res["seconds"])
+        rec["_compiled_same_run"] = job["compiled"]  # for the table; dropped before writing
+        out.append(rec)
+    return out
+
+
+def _python_worker(spec_path: str) -> None:
+    """Inside the ``NUMBA_DISABLE_JIT=1`` subprocess: time each job, print one JSON list."""
+    spec = json.loads(Path(spec_path).read_text())
+    seed = spec["seed"]
+    params = Params(prelearn=Prelearn(episodes=spec["prelearn_episodes"]))
+    results = []
+    for job in spec["jobs"]:
+        game = game_by_name(job["env"])
+        t0 = time.perf_counter()
+        if job["phase"] == "prelearn":
+            steps = _prelearn_steps(prelearn(game, Prelearn(episodes=job["episodes"]), seed))
+            t0_end = time.perf_counter()
+        else:
+            pre = None
+            if job["pre"]:
+                with np.load(job["pre"]) as z:
+                    pre = Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
+            t0 = time.perf_counter()
+            steps = _multi(game, job["method"], params, pre, seed, job["episodes"]).agent_steps
+            t0_end = time.perf_counter()
+        results.append({"agent_steps": steps, "seconds": t0_end - t0})
+    print(json.dumps(results))
+
+
+#: backend name -> function(games, methods, options) -> records
+BACKENDS: dict[str, Callable[[dict, list, argparse.Namespace], list[dict]]] = {"tabular": bench_tabular}
+
+
+def public(rec: dict) -> dict:
+    return {k: rec[k] for k in RECORD_KEYS}
+
+
+def table(records: list[dict]) -> str:
+    """A readable table: compiled agent-steps/s, the plain-Python ones beside them, and the speed-up."""
+    python = {(r["method"], r["env"], r["phase"]): r for r in records if r["backend"] == "tabular-python"}
+    head = f"{'backend':<8} {'phase':<8} {'env':<15} {'method':<12} {'agent-steps':>12} {'seconds':>9} {'steps/s':>10}"
+    head += f" {'python/s':>9} {'speed-up':>9}"
+    lines = [head, "-" * len(head)]
+    for r in records:
+        if r["backend"] == "tabular-python":
+            continue
+        line = (f"{r['backend']:<8} {r['phase']:<8} {r['env']:<15} {r['method']:<12} {r['agent_steps']:>12,d} "
+                f"{r['seconds']:>9.3f} {_si(r['agent_steps_per_s']):>10}")
+        p = python.get((r["method"], r["env"], r["phase"]))
+        if p is not None:
+            same = p["_compiled_same_run"]
+            line += f" {_si(p['agent_steps_per_s']):>9} {same['agent_steps_per_s'] / p['agent_steps_per_s']:>8.0f}x"
+        lines.append(line)
+    if python:
+        lines.append("python/s: the same loops with NUMBA_DISABLE_JIT=1 on the first episodes of the same seed; "
+                     "speed-up: compiled vs python on exactly those episodes")
+    return "\n".join(lines)
+
+
+def _si(x: float) -> str:
+    for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
+        if x >= scale:
+            return f"{x / scale:.2f}{unit}"
+    return f"{x:.0f}"
+
+
+def target_check(records: list[dict]) -> tuple[bool, list[str]]:
+    """The throughput target: >= 1M agent-steps/s, multi-agent phase, every CQ-family method on isr and cmu."""
+    msgs, ok = [], True
+    for r in records:
+        if r["backend"] == "tabular" and r["phase"] == "multi" and r["method"] in CQ_FAMILY and r["env"] in TARGET_ENVS:
+            if r["agent_steps_per_s"] < TARGET_PER_S:
+                ok = False
+                msgs.append(f"below target: {r['method']} on {r['env']}: {r['agent_steps_per_s']:,.0f} agent-steps/s")
+    return ok, msgs
+
+
+def _pin_one_cpu(cpu: int | None) -> int | None:
+    """Restrict this process (and the plain-Python subprocess) to one CPU: ``cpu``, or the last allowed one."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = os.sched_getaffinity(0)
+    cpu = max(allowed) if cpu is None else cpu
+    if cpu not in allowed:
+        raise ValueError(f"--cpu {cpu} is not available; allowed: {sorted(allowed)}")
+    os.sched_setaffinity(0, {cpu})
+    return cpu
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write the records as JSON lines")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), metavar="M", help=f"default: all ({', '.join(METHODS)})")
+    ap.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), metavar="E", help=f"default: {' '.join(DEFAULT_ENVS)}")
+    ap.add_argument("--episodes", type=int, default=None, help="multi-agent episodes (default: the thesis budget, "
+                    "10,000 for the CQ family, 20,000 for the baselines)")
+    ap.add_argument("--prelearn-episodes", type=int, default=10_000)
+    ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BACKENDS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=5, help="repeat runs shorter than --min-seconds up to this often")
+    ap.add_argument("--min-seconds", type=float, default=0.5)
+    ap.add_argument("--no-python", dest="python", action="store_false", help="skip the plain-Python comparison")
+    ap.add_argument("--python-steps", type=int, default=20_000, help="agent-steps of each plain-Python run (about)")
+    ap.add_argument("--python-timeout", type=float, default=900)
+    ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the last allowed one)")
+    ap.add_argument("--no-pin", dest="pin", action="store_false", help="do not pin the process to one CPU")
+    ap.add_argument("--python-worker", metavar="JOBS", help=argparse.SUPPRESS)
+    opts = ap.parse_args(argv)
+    if opts.python_worker:
+        _python_worker(opts.python_worker)
+        return []
+    try:
+        methods = [get_method(m).name for m in opts.methods]
+        games = {e: game_by_name(e) for e in opts.envs}
+        if opts.episodes is not None and opts.episodes < 1:
+            raise ValueError(f"--episodes must be a positive integer, got {opts.episodes}")
+        if opts.prelearn_episodes < 1:
+            raise ValueError(f"--prelearn-episodes must be a positive integer, got {opts.prelearn_episodes}")
+        cpu = _pin_one_cpu(opts.cpu) if opts.pin else None
+    except ValueError as e:
+        ap.error(str(e))
+    records = []
+    for backend in opts.backends:
+        records += BACKENDS[backend](games, methods, opts)
+    print(table(records))
+    if cpu is not None:
+        print(f"pinned to CPU {cpu}")
+    ok, msgs = target_check(records)
+    checked = [e for e in TARGET_ENVS if e in games] and [m for m in methods if m in CQ_FAMILY]
+    if checked:
+        print(f"target >= {TARGET_PER_S:,} agent-steps/s (multi, CQ family, {'/'.join(TARGET_ENVS)}): "
+              f"{'met' if ok else 'NOT met'}")
+        for m in msgs:
+            print("  " + m)
+    if opts.json:
+        with open(opts.json, "w") as f:
+            for r in records:
+                f.write(json.dumps(public(r)) + "\n")
+    return [public(r) for r in records]
+
+
+if __name__ == "__main__":
+    main()

@@ -27,6 +27,13 @@ train: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m deepcq.bench
 
+reproduce: $(STAMP)
+	$(BIN)/python -m deepcq.reproduce $(ARGS)
+	$(BIN)/python -m deepcq.report
+
+report: $(STAMP)
+	$(BIN)/python -m deepcq.report
+
 docs: $(STAMP)
 	$(BIN)/python -m deepcq.envs.docs
 

@@ -5,8 +5,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from deepcq import numba_cache
 from deepcq.envs.dynamics import joint_step_into
 from deepcq.envs.game import Game
+
+_previous_cache = numba_cache.key_on(__name__, "deepcq.envs.dynamics")
 
 #: Joint searches larger than this many joint positions are refused (memory and time).
 MAX_JOINT_STATES = 50_000_000
@@ -62,6 +65,9 @@ def _bfs_joint(nbr, cell_rc, goals, target, rewards, starts, n_cells):
                 queue[tail] = nc
                 tail += 1
     return -1
+
+
+numba_cache.restore(_previous_cache)
 
 
 def min_joint_steps(game: Game) -> int:

@@ -9,36 +9,16 @@ mid-episode when a sparse table needs to grow and be called again to continue.
 
 from __future__ import annotations
 
-import hashlib
-import os
-import sys
-
 import numpy as np
 from numba import njit
-from numba.core import config as numba_config
 
+from deepcq import numba_cache
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.tabular import sparse
 
 
-def dependency_cache_dir(*modules) -> str:
-    """A numba cache folder named after the source of ``modules``.
-
-    numba's cache (``cache=True``) is invalidated only by changes to the file of the cached function,
-    yet a compiled loop embeds every compiled function it calls: after an edit of the detector or the
-    dynamics it would keep running the old code.  Decorating under a folder keyed on the callees'
-    source makes such an edit compile afresh.
-    """
-    digest = hashlib.sha256(b"".join(open(m.__file__, "rb").read() for m in modules)).hexdigest()[:16]
-    base = numba_config.CACHE_DIR or os.path.join(os.path.dirname(os.path.abspath(__file__)), "__pycache__")
-    return os.path.join(base, f"deps-{digest}")
-
-
-_user_cache_dir = numba_config.CACHE_DIR
-numba_config.CACHE_DIR = dependency_cache_dir(
-    sys.modules[__name__], sys.modules[push.__module__], sys.modules[joint_step_into.__module__], sparse
-)
+_previous_cache = numba_cache.key_on(__name__, "deepcq.detector", "deepcq.envs.dynamics", "deepcq.tabular.sparse")
 
 # status codes of the multi-agent loops
 FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS = 0, 1, 2
@@ -439,4 +419,4 @@ def baseline_run(
                 break
 
 
-numba_config.CACHE_DIR = _user_cache_dir  # only this module's loops are cached under the keyed folder
+numba_cache.restore(_previous_cache)  # only this module's loops are cached under the keyed folder

@@ -28,7 +28,7 @@ from deepcq import io as dio
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
 from deepcq.params import Params, Prelearn
-from deepcq.tabular.learner import Prelearned, TrialResult, prelearn, run_trial
+from deepcq.tabular.learner import DEFAULT_MEMORY_LIMIT, Prelearned, TrialResult, check_memory, prelearn, run_trial
 
 RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
@@ -84,8 +84,13 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
         method = get_method(cfg["method"]["name"])
         params = make_params(cfg)
         game = make_game(cfg["env"], cfg["max_steps"], cfg.get("rewards"))
+        if backend == "tabular" and not method.prelearns:
+            # JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
+            check_memory(game, method.family, int(cfg.get("memory_limit", DEFAULT_MEMORY_LIMIT)))
     except (ValueError, KeyError, TypeError) as exc:
         raise ConfigError(str(exc).strip("'\"")) from None
+    except MemoryError as exc:
+        raise ConfigError(str(exc)) from None
     return game, method, params
 
 

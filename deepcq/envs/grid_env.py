@@ -26,6 +26,15 @@ _COLOURS = np.array(
 )
 
 
+#: One character per agent in ``ansi`` renders: digits 1-9, then letters (never G, g or T, which mark goals and target).
+AGENT_LABELS = "123456789" + "".join(ch for ch in "ABCDEFHIJKLMNOPQRSUVWXYZ")
+
+
+def agent_label(i: int) -> str:
+    """The render character of agent ``i`` (0-based): '1'..'9', then 'A', 'B', ... ('?' past the end)."""
+    return AGENT_LABELS[i] if i < len(AGENT_LABELS) else "?"
+
+
 def agent_names(n: int) -> list[str]:
     """PettingZoo names of ``n`` agents: ``agent_1`` .. ``agent_n`` (1-based, like the layouts' digits)."""
     return [f"agent_{i + 1}" for i in range(n)]
@@ -171,13 +180,15 @@ class GridParallelEnv(ParallelEnv):
         if self.target >= 0:
             r, cc = g.cell_rc[self.target]
             chars[r, cc] = "T"
+        taken = set()
         for i, c in enumerate(self.pos):
             r, cc = g.cell_rc[c]
-            chars[r, cc] = "*" if chars[r, cc].isdigit() or chars[r, cc] == "*" else str(i + 1)
+            chars[r, cc] = "*" if (r, cc) in taken else agent_label(i)
+            taken.add((r, cc))
         return chars
 
     def render_text(self) -> str:
-        """The board as text, in the game's notation ('*': several agents on one cell)."""
+        """The board as text, in the game's notation (agents 1-9, then A, B, ...; '*': several agents on one cell)."""
         chars = self._cell_chars()
         if self.notation == "cells":
             return "\n".join("".join(row) for row in chars)

@@ -217,13 +217,24 @@ def joint_table_shape(game: Game, family: str) -> tuple[int, ...]:
 def check_memory(game: Game, family: str, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> tuple[int, ...]:
     """Refuse, before allocating, a table larger than ``memory_limit`` bytes."""
     shape = joint_table_shape(game, family)
-    need = 8 * int(np.prod(np.array(shape, dtype=object)))
+    need = table_bytes(game, family)
     if need > memory_limit:
+        dims = [str(d) if d < 10**12 else f"{d:.3g}" for d in shape]
         raise MemoryError(
-            f"{family} on {game.name} needs a {' x '.join(map(str, shape))} table = {need / 2**30:.2f} GiB, "
-            f"over memory_limit {memory_limit / 2**30:.2f} GiB"
+            f"{family} on {game.name} needs a {' x '.join(dims)} table = {_gib(need)} GiB, "
+            f"over memory_limit {_gib(memory_limit)} GiB"
         )
     return shape
+
+
+def table_bytes(game: Game, family: str) -> int:
+    """Bytes of a baseline's float64 table (exact, however large)."""
+    return 8 * int(np.prod(np.array(joint_table_shape(game, family), dtype=object)))
+
+
+def _gib(n: int) -> str:
+    x = n / 2**30
+    return f"{x:.2f}" if x < 1e6 else f"{x:.3g}"
 
 
 def run_baseline(game: Game, method: Method, params: Params, seed: int, episodes: int | None = None,

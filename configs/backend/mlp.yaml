@@ -1,0 +1,26 @@
+# The neural backend (deepcq.neural, docs/neural.md): every MLPConfig field with its default.
+name: mlp
+features: onehot
+hidden: [64, 64]
+activation: relu
+zero_head: true
+lr: 0.001
+offset_lr: 0.05
+aug_offset: learned
+loss: mse
+grad_clip: 10.0
+batch_size: 64
+train_every: 8
+updates_per_train: 1
+warmup: 128
+buffer_size: 50000
+replay_flush: 32
+target_update: hard
+target_period: 100
+tau: 0.01
+prelearn_episodes: 2000
+prelearn_train_every: 16
+lazy_cache_above: 1024
+device: cpu
+num_threads: 0
+deterministic: true

@@ -1,0 +1,103 @@
+"""Options of the neural (``mlp``) backend, validated once with one-line errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+FEATURES = ("onehot", "coords")
+ACTIVATIONS = ("relu", "tanh", "elu")
+LOSSES = ("mse", "huber")
+TARGET_UPDATES = ("hard", "soft")
+OFFSETS = ("learned", "fixed")
+DEVICES = ("cpu", "cuda")
+
+
+@dataclasses.dataclass(frozen=True)
+class MLPConfig:
+    """Every option of the mlp backend; the defaults work on every game (see docs/neural.md)."""
+
+    features: str = "onehot"  # onehot: local state index; coords: normalised row/col of agent and goal/target
+    hidden: tuple = (64, 64)  # hidden layer widths of torchrl's MLP
+    activation: str = "relu"
+    zero_head: bool = True  # last layer starts at 0, so every Q-value starts at 0 (BEHAVIOUR.md 1)
+    lr: float = 1e-3  # Adam, network weights
+    offset_lr: float = 0.05  # SparseAdam, per-pair offsets of the augmented network
+    aug_offset: str = "learned"  # learned: per-pair residual trained with the network; fixed: only set at opening
+    loss: str = "mse"
+    grad_clip: float = 10.0  # max gradient norm, 0 = none
+    batch_size: int = 64
+    train_every: int = 8  # joint steps between training steps
+    updates_per_train: int = 1
+    warmup: int = 128  # transitions in a buffer before it is trained on
+    buffer_size: int = 50_000
+    replay_flush: int = 32  # transitions are staged and written to the buffer in blocks of this many
+    target_update: str = "hard"
+    target_period: int = 100  # training steps between hard target updates
+    tau: float = 0.01  # soft target update rate
+    prelearn_episodes: int | None = 2_000  # neural prelearning of Q_k; None = params.prelearn.episodes
+    prelearn_train_every: int = 16  # single-agent steps between training steps in prelearning
+    lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
+    device: str = "cpu"
+    num_threads: int = 0  # torch.set_num_threads when > 0
+    deterministic: bool = True  # torch.use_deterministic_algorithms
+
+    def __post_init__(self):
+        def bad(name, allowed):
+            raise ValueError(f"mlp.{name} must be {allowed}, got {getattr(self, name)!r}")
+
+        for name, allowed in (("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
+                              ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES)):
+            if getattr(self, name) not in allowed:
+                bad(name, "one of " + ", ".join(allowed))
+        hidden = self.hidden
+        if isinstance(hidden, int) and not isinstance(hidden, bool):
+            hidden = (hidden,)
+        if (not isinstance(hidden, (list, tuple)) or not hidden
+                or not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden)):
+            bad("hidden", "a non-empty list of positive integers")
+        object.__setattr__(self, "hidden", tuple(hidden))
+        for name in ("lr", "offset_lr", "tau"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= (1.0 if name == "tau" else 10.0):
+                bad(name, "a number in (0, 1]" if name == "tau" else "a number in (0, 10]")
+        if isinstance(self.grad_clip, bool) or not isinstance(self.grad_clip, (int, float)) or self.grad_clip < 0:
+            bad("grad_clip", "a number >= 0")
+        for name in ("batch_size", "train_every", "updates_per_train", "buffer_size", "target_period",
+                     "prelearn_train_every", "lazy_cache_above", "replay_flush"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                bad(name, "a positive integer")
+        for name in ("warmup", "num_threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                bad(name, "an integer >= 0")
+        v = self.prelearn_episodes
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
+            bad("prelearn_episodes", "an integer >= 0 or null")
+        for name in ("zero_head", "deterministic"):
+            if not isinstance(getattr(self, name), bool):
+                bad(name, "true or false")
+        if self.buffer_size < self.batch_size:
+            raise ValueError(f"mlp.buffer_size ({self.buffer_size}) must be >= mlp.batch_size ({self.batch_size})")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MLPConfig":
+        """Build from a mapping (e.g. the ``backend`` config group without ``name``), rejecting unknown keys."""
+        return cls(**{k: v for k, v in dict(d).items() if k != "name"})
+
+
+_init = MLPConfig.__init__
+
+
+def _strict_init(self, *args, **kwargs):
+    fields = {f.name for f in dataclasses.fields(MLPConfig)}
+    unknown = sorted(set(kwargs) - fields)
+    if unknown:
+        raise ValueError(f"unknown mlp option {unknown[0]!r}; allowed: {', '.join(sorted(fields))}")
+    try:
+        _init(self, *args, **kwargs)
+    except TypeError as e:  # too many positional arguments
+        raise ValueError(f"bad MLPConfig arguments: {e}") from None
+
+
+MLPConfig.__init__ = _strict_init

@@ -1,0 +1,394 @@
+"""Compiled acting loops of the neural backend: run a few joint steps on cached network values.
+
+Between two training steps the networks do not change, so acting only needs their values at the
+states met; the learner keeps them in plain arrays (``q``, ``aug_q``) refreshed after each training
+step, and these loops run the environment, the detector and the bookkeeping of BEHAVIOUR.md 5 in
+compiled code, returning after ``step_budget`` joint steps with the transitions to learn from.
+They mirror :func:`deepcq.tabular.kernels.cq_run` line by line, with the table updates replaced by
+transition records, and call the one implementation of the rules, :func:`deepcq.envs.dynamics.joint_step`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from deepcq.detector import push, significant
+from deepcq.envs.dynamics import joint_step, local_state
+
+FINISHED, NEED_W2_ROWS, SEGMENT, NEED_VALUES = 0, 2, 3, 4
+EP_INDEX, EP_T, EP_RUNNING, EP_TARGET, EP_COLLISIONS, EP_HAS_PREV, EP_SEG = range(7)
+EP_SIZE = 7
+BY_COLLISION, BY_WAITING, BY_DEADLOCK = 1, 2, 3
+# columns of the transition records
+AUG_COLS = ("agent", "s", "sl", "a", "r", "s2", "sl2", "terminal")
+OWN_COLS = ("agent", "s", "a", "r", "s2", "terminal")
+
+
+@njit(cache=True)
+def seed_rng(seed):
+    np.random.seed(seed)
+
+
+@njit(cache=True)
+def greedy(q):
+    """Lowest action index among the maxima (numpy argmax semantics)."""
+    best = 0
+    for a in range(1, q.shape[0]):
+        if q[a] > q[best]:
+            best = a
+    return best
+
+
+@njit(cache=True)
+def rand_int(n):
+    return min(int(np.random.random() * n), n - 1)
+
+
+@njit(cache=True)
+def place_random(n_cells, pos):
+    """Agents and target on distinct random cells; returns the target cell (as the tabular loops)."""
+    n = pos.shape[0]
+    k = 0
+    while k <= n:
+        c = rand_int(n_cells)
+        clash = False
+        for j in range(k):
+            if pos[j] == c:
+                clash = True
+        if k < n and not clash:
+            pos[k] = c
+            k += 1
+        elif k == n and not clash:
+            return c
+    return -1
+
+
+@njit(cache=True)
+def start_episode(nbr, starts, target, random_placement, pos, active):
+    for i in range(pos.shape[0]):
+        active[i] = True
+    if random_placement:
+        return place_random(nbr.shape[0], pos)
+    for i in range(pos.shape[0]):
+        pos[i] = starts[i]
+    return target
+
+
+@njit(cache=True)
+def _open(k, sk, sl, q, aug_index, aug_q, aug_meta, aug_used, aug_state_n, cause, episode):
+    """Open pair ``(s_k, s_l)``: its cached values are a copy of ``Q_k(s_k)``; the learner sets the
+    network's per-pair offset so that the network outputs exactly these values."""
+    row = aug_used[0]
+    aug_used[0] += 1
+    aug_index[k, sk, sl] = row
+    for a in range(q.shape[2]):
+        aug_q[row, a] = q[k, sk, a]
+    aug_meta[row, 0] = k
+    aug_meta[row, 1] = sk
+    aug_meta[row, 2] = sl
+    aug_meta[row, 3] = cause
+    aug_meta[row, 4] = episode
+    aug_state_n[k, sk] += 1
+
+
+@njit(cache=True)
+def cq_segment(
+    nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+    sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
+    epsilon, t_crit, end_episode, step_budget,
+    q, er, er_n, w1_buf, w1_n,
+    aug_index, aug_q, aug_meta, aug_used, aug_state_n,
+    w2_index, w2_buf, w2_n, w2_used,
+    ep, pos, active, prev_s, ret,
+    tr_aug, n_tr_aug, tr_own, n_tr_own,
+    out_steps, out_truncated, out_collisions, out_returns, out_aug,
+):
+    """CQ-family acting and detection (BEHAVIOUR.md 5, steps 1-5) for ``step_budget`` joint steps;
+    step 6 (the update) is recorded as transitions: one per match into ``tr_aug``, and with wU one
+    into ``tr_own`` when there was no match."""
+    n = pos.shape[0]
+    n_actions = q.shape[2]
+    s = np.empty(n, dtype=np.int64)
+    s_new = np.empty(n, dtype=np.int64)
+    actions = np.empty(n, dtype=np.int64)
+    acted = np.empty(n, dtype=np.bool_)
+    was_greedy = np.empty(n, dtype=np.bool_)
+    new_pos = np.empty(n, dtype=np.int64)
+    reward = np.empty(n, dtype=np.float64)
+    collided = np.empty(n, dtype=np.bool_)
+    n_match = np.zeros(n, dtype=np.int64)
+    match_agent = np.empty((n, n), dtype=np.int64)
+    match_row = np.empty((n, n), dtype=np.int64)
+    while ep[EP_INDEX] < end_episode:
+        if ep[EP_SEG] >= step_budget:
+            return SEGMENT
+        if w2_used[0] + n * n > w2_buf.shape[0]:
+            return NEED_W2_ROWS
+        if ep[EP_RUNNING] == 0:
+            ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
+            ep[EP_T] = 0
+            ep[EP_COLLISIONS] = 0
+            ep[EP_HAS_PREV] = 0
+            ep[EP_RUNNING] = 1
+            for i in range(n):
+                ret[i] = 0.0
+        tgt = ep[EP_TARGET]
+        for i in range(n):
+            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+        # 1-2: matches and actions
+        for k in range(n):
+            acted[k] = active[k]
+            n_match[k] = 0
+            if not active[k]:
+                actions[k] = 0
+                continue
+            if aug_state_n[k, s[k]] > 0:
+                for l in range(n):
+                    if l == k:
+                        continue
+                    dup = False
+                    for m in range(n_match[k]):
+                        if s[match_agent[k, m]] == s[l]:
+                            dup = True
+                    if dup:
+                        continue
+                    row = aug_index[k, s[k], s[l]]
+                    if row >= 0:
+                        match_agent[k, n_match[k]] = l
+                        match_row[k, n_match[k]] = row
+                        n_match[k] += 1
+            was_greedy[k] = False
+            if n_match[k] == 0:
+                if sw_greedy or np.random.random() >= epsilon:
+                    actions[k] = greedy(q[k, s[k]])
+                    was_greedy[k] = True
+                else:
+                    actions[k] = rand_int(n_actions)
+            else:
+                if np.random.random() < epsilon:
+                    actions[k] = rand_int(n_actions)
+                else:
+                    pick = rand_int(n_match[k])
+                    actions[k] = greedy(aug_q[match_row[k, pick]])
+        done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+        ep[EP_T] += 1
+        ep[EP_SEG] += 1
+        for i in range(n):
+            s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
+            if collided[i]:
+                ep[EP_COLLISIONS] += 1
+        # 3-6: detection, and the transitions of the update
+        for k in range(n):
+            if not acted[k]:
+                continue
+            sk, a, r = s[k], actions[k], reward[k]
+            ret[k] += r
+            terminal = done or not active[k]
+            row1 = sk * n_actions + a
+            full = push(w1_buf[k], w1_n[k], row1, r)
+            sig1 = full and er_n[k, sk, a] > 0 and significant(w1_buf[k, row1], er[k, sk, a], t_crit)
+            if sig1:
+                for l in range(n):
+                    if l == k:
+                        continue
+                    dup = False
+                    for j in range(l):
+                        if j != k and s[j] == s[l]:
+                            dup = True
+                    if dup:
+                        continue
+                    row2 = w2_index[k, sk, a, s[l]]
+                    if row2 < 0:
+                        row2 = w2_used[0]
+                        w2_used[0] += 1
+                        w2_index[k, sk, a, s[l]] = row2
+                    full2 = push(w2_buf, w2_n, row2, r)
+                    if full2 and aug_index[k, sk, s[l]] < 0:
+                        if significant(w2_buf[row2], er[k, sk, a], t_crit):
+                            mean = 0.0
+                            for i in range(w2_buf.shape[1]):
+                                mean += w2_buf[row2, i]
+                            cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
+                            _open(k, sk, s[l], q, aug_index, aug_q, aug_meta, aug_used, aug_state_n, cause,
+                                  ep[EP_INDEX])
+            elif sw_break_deadlock and was_greedy[k] and ep[EP_HAS_PREV] == 1 and not terminal and s_new[k] == prev_s[k]:
+                for l in range(n):
+                    if l == k:
+                        continue
+                    sl = s_new[l]
+                    if aug_index[k, s_new[k], sl] < 0:
+                        continue
+                    before = False
+                    for j in range(n):
+                        if j != k and prev_s[j] == sl:
+                            before = True
+                    if before and aug_index[k, sk, sl] < 0:
+                        _open(k, sk, sl, q, aug_index, aug_q, aug_meta, aug_used, aug_state_n, BY_DEADLOCK,
+                              ep[EP_INDEX])
+            # 6: the update, as transitions for the replay
+            if n_match[k] > 0:
+                for m in range(n_match[k]):
+                    l = match_agent[k, m]
+                    i = n_tr_aug[0]
+                    n_tr_aug[0] += 1
+                    tr_aug[i, 0] = k
+                    tr_aug[i, 1] = sk
+                    tr_aug[i, 2] = s[l]
+                    tr_aug[i, 3] = a
+                    tr_aug[i, 4] = r
+                    tr_aug[i, 5] = s_new[k]
+                    tr_aug[i, 6] = s_new[l]
+                    tr_aug[i, 7] = 1.0 if terminal else 0.0
+            elif sw_update_unaugmented:
+                i = n_tr_own[0]
+                n_tr_own[0] += 1
+                tr_own[i, 0] = k
+                tr_own[i, 1] = sk
+                tr_own[i, 2] = a
+                tr_own[i, 3] = r
+                tr_own[i, 4] = s_new[k]
+                tr_own[i, 5] = 1.0 if terminal else 0.0
+        for i in range(n):
+            prev_s[i] = s[i]
+        ep[EP_HAS_PREV] = 1
+        if done or ep[EP_T] >= max_steps:
+            e = ep[EP_INDEX]
+            out_steps[e] = ep[EP_T]
+            out_truncated[e] = not done
+            out_collisions[e] = ep[EP_COLLISIONS]
+            for i in range(n):
+                out_returns[e, i] = ret[i]
+                c = 0
+                for j in range(aug_state_n.shape[1]):
+                    c += aug_state_n[i, j]
+                out_aug[e, i] = c
+            ep[EP_RUNNING] = 0
+            ep[EP_INDEX] += 1
+    return FINISHED
+
+
+@njit(cache=True)
+def joint_code(s, base):
+    c = 0
+    for i in range(s.shape[0] - 1, -1, -1):
+        c = c * base + s[i]
+    return c
+
+
+@njit(cache=True)
+def base_segment(
+    nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+    mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
+    ep, pos, active, ret, tr, n_tr,
+    out_steps, out_truncated, out_collisions, out_returns,
+):
+    """Plain DQN acting: independent (mode 0, also prelearning with one agent), JSQ (1), JSAQ (2).
+
+    ``q[t, code]`` caches the values of table ``t`` (agent, or 0 for JSAQ) at input ``code`` (the local
+    state, or the joint code of the local states in base ``base``); where ``valid[code]`` is False the
+    loop returns NEED_VALUES *before* drawing any random number, with the codes in ``missing``, and is
+    called again once the learner has filled them.  Transitions: agent, code, action, reward, next
+    code, terminal (JSAQ: joint action, mean reward, terminal = episode end).
+    """
+    n = pos.shape[0]
+    s = np.empty(n, dtype=np.int64)
+    actions = np.empty(n, dtype=np.int64)
+    acted = np.empty(n, dtype=np.bool_)
+    new_pos = np.empty(n, dtype=np.int64)
+    reward = np.empty(n, dtype=np.float64)
+    collided = np.empty(n, dtype=np.bool_)
+    codes = np.empty(n, dtype=np.int64)
+    while ep[EP_INDEX] < end_episode:
+        if ep[EP_SEG] >= step_budget:
+            return SEGMENT
+        if ep[EP_RUNNING] == 0:
+            ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
+            ep[EP_T] = 0
+            ep[EP_COLLISIONS] = 0
+            ep[EP_RUNNING] = 1
+            for i in range(n):
+                ret[i] = 0.0
+        tgt = ep[EP_TARGET]
+        for i in range(n):
+            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+        if mode == 0:
+            for i in range(n):
+                codes[i] = s[i]
+        else:
+            j = joint_code(s, base)
+            for i in range(n):
+                codes[i] = j
+        n_missing[0] = 0
+        for i in range(n):
+            if not valid[codes[i]]:
+                dup = False
+                for m in range(n_missing[0]):
+                    if missing[m] == codes[i]:
+                        dup = True
+                if not dup:
+                    missing[n_missing[0]] = codes[i]
+                    n_missing[0] += 1
+        if n_missing[0] > 0:
+            return NEED_VALUES
+        ja = 0
+        if mode == 2:
+            if np.random.random() < epsilon:
+                ja = rand_int(q.shape[2])
+            else:
+                ja = greedy(q[0, codes[0]])
+            rest = ja
+            for i in range(n):
+                actions[i] = rest % 4
+                rest //= 4
+        else:
+            for k in range(n):
+                if np.random.random() < epsilon:
+                    actions[k] = rand_int(4)
+                else:
+                    actions[k] = greedy(q[k, codes[k]])
+        for i in range(n):
+            acted[i] = active[i]
+        done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+        ep[EP_T] += 1
+        ep[EP_SEG] += 1
+        for i in range(n):
+            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+            if collided[i]:
+                ep[EP_COLLISIONS] += 1
+            ret[i] += reward[i]
+        j2 = joint_code(s, base)
+        if mode == 2:
+            r = 0.0
+            for i in range(n):
+                r += reward[i]
+            t = n_tr[0]
+            n_tr[0] += 1
+            tr[t, 0] = 0
+            tr[t, 1] = codes[0]
+            tr[t, 2] = ja
+            tr[t, 3] = r / n
+            tr[t, 4] = j2
+            tr[t, 5] = 1.0 if done else 0.0
+        else:
+            for k in range(n):
+                if not acted[k]:
+                    continue
+                t = n_tr[0]
+                n_tr[0] += 1
+                tr[t, 0] = k
+                tr[t, 1] = codes[k]
+                tr[t, 2] = actions[k]
+                tr[t, 3] = reward[k]
+                tr[t, 4] = s[k] if mode == 0 else j2
+                tr[t, 5] = 1.0 if (done or not active[k]) else 0.0
+        if done or ep[EP_T] >= max_steps:
+            e = ep[EP_INDEX]
+            out_steps[e] = ep[EP_T]
+            out_truncated[e] = not done
+            out_collisions[e] = ep[EP_COLLISIONS]
+            for i in range(n):
+                out_returns[e, i] = ret[i]
+            ep[EP_RUNNING] = 0
+            ep[EP_INDEX] += 1
+    return FINISHED

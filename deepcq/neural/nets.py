@@ -1,0 +1,68 @@
+"""Networks of the mlp backend: state features, ``Q_k`` and the augmented network built from it."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torchrl.modules import MLP
+
+from deepcq.envs.game import Game
+
+_ACT = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+def features(game: Game, kind: str, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    """``own [n_agents, n_states, F]``: agent k's features of its own local state; ``other [n_states, F2]``:
+    features of another agent's local state (the ``s_l`` of a pair, whoever's it is).
+
+    onehot: the local state index.  coords (mazes): normalised row/col of the agent's cell and of its
+    goal (own) or of the cell (other).  coords (pursuit): the local state *is* the offset to the target,
+    so both are the normalised offset (row, col) in [-1, 1]; absolute positions are not in the state.
+    """
+    n, S = game.n_agents, game.n_states
+    if kind == "onehot":
+        eye = torch.eye(S, dtype=torch.float32)
+        return eye.expand(n, S, S).clone().to(device), eye.to(device)
+    h, w = max(game.height - 1, 1), max(game.width - 1, 1)
+    if game.kind == "maze":
+        rc = torch.as_tensor(game.cell_rc, dtype=torch.float32) / torch.tensor([h, w], dtype=torch.float32)
+        goal = rc[torch.as_tensor(game.goals)]  # [n, 2]
+        own = torch.cat([rc.expand(n, S, 2), goal[:, None, :].expand(n, S, 2)], dim=2)
+        return own.contiguous().to(device), rc.to(device)
+    side = 2 * game.width - 1
+    idx = torch.arange(S)
+    off = torch.stack([idx // side - (game.height - 1), idx % side - (game.width - 1)], dim=1).float()
+    off = off / torch.tensor([h, w], dtype=torch.float32)
+    return off.expand(n, S, 2).contiguous().to(device), off.to(device)
+
+
+def make_mlp(in_features: int, out_features: int, cfg, device="cpu") -> MLP:
+    """torchrl's MLP; with ``zero_head`` its last layer is 0 so every Q-value starts at 0."""
+    net = MLP(in_features=in_features, out_features=out_features, num_cells=list(cfg.hidden),
+              activation_class=_ACT[cfg.activation], device=device)
+    if cfg.zero_head:
+        last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
+        with torch.no_grad():
+            last.weight.zero_()
+            last.bias.zero_()
+    return net
+
+
+def linears(net: nn.Module) -> list[nn.Linear]:
+    return [m for m in net.modules() if isinstance(m, nn.Linear)]
+
+
+def aug_from(q_net: MLP, f_own: int, f_other: int, cfg, device="cpu") -> MLP:
+    """The trunk ``B_k(s_k, s_l)`` of agent k's augmented network, built from ``Q_k``: every layer is
+    copied and the ``s_l`` features enter through zero-initialised first-layer weights, so at
+    construction ``B_k(s_k, s_l) == Q_k(s_k)`` for every ``s_l``."""
+    net = make_mlp(f_own + f_other, linears(q_net)[-1].out_features, cfg, device)
+    with torch.no_grad():
+        for dst, src in zip(linears(net), linears(q_net)):
+            if dst is linears(net)[0]:
+                dst.weight.zero_()
+                dst.weight[:, :f_own].copy_(src.weight)
+            else:
+                dst.weight.copy_(src.weight)
+            dst.bias.copy_(src.bias)
+    return net

@@ -1,0 +1,148 @@
+"""The mlp backend: copy property of augmentation, TD targets, checkpoints, seeding, learning, config."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from deepcq.envs.game import maze_game
+from deepcq.methods import get_method
+from deepcq.neural import MLPConfig, build_cq, run_trial
+from deepcq.params import Params, Prelearn
+from deepcq.tabular.learner import prelearn
+
+torch.set_num_threads(1)
+FAST = dict(prelearn_episodes=20, warmup=32, batch_size=32)
+
+
+@pytest.fixture(scope="module")
+def tunnel():
+    game = maze_game("tunnel_to_goal")
+    params = Params(prelearn=Prelearn(episodes=2000))
+    return game, params, prelearn(game, params.prelearn, 0)
+
+
+def _q_k(learner, k, s):
+    with torch.no_grad():
+        return learner.q_nets[k](learner.own[k][torch.tensor([s])])[0]
+
+
+def test_copy_property_and_other_pairs_unchanged(tunnel):
+    game, params, pre = tunnel
+    L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST), pre=pre)
+    L.open_pair(0, 3, 7)
+    assert torch.allclose(L.q_aug(0, 3, 7), _q_k(L, 0, 3), atol=1e-5)
+    assert np.allclose(L.aug_q[L.aug_index[0, 3, 7]], _q_k(L, 0, 3).numpy(), atol=1e-5)  # the acting cache
+    L.train(150)  # trains B_k, the offsets and (wU) Q_k
+    assert L.train_steps > 0 and L.aug_used[0] > 1
+    before = {(k, sk, sl): L.q_aug(k, sk, sl).clone() for k, sk, sl, *_ in L.aug_meta[: L.aug_used[0]]}
+    assert not torch.allclose(before[(0, 3, 7)], _q_k(L, 0, 3), atol=1e-3)  # it has been trained away
+    for k, sk, sl in ((0, 5, 11), (1, 2, 9), (0, 3, 8)):
+        if L.aug_index[k, sk, sl] < 0:
+            L.open_pair(k, sk, sl)
+            assert torch.allclose(L.q_aug(k, sk, sl), _q_k(L, k, sk), atol=1e-5)
+            assert np.allclose(L.aug_q[L.aug_index[k, sk, sl]], _q_k(L, k, sk).numpy(), atol=1e-5)
+    # opening a pair changes no other pair (tolerance 1e-6: it only writes the new pair's offset row)
+    for key, value in before.items():
+        assert torch.allclose(L.q_aug(*key), value, atol=1e-6)
+
+
+def test_pessimistic_target_uses_augmented_network_exactly_when_it_should(tunnel):
+    game, params, pre = tunnel
+    for name in ("gpcq", "gcq"):
+        L, _ = build_cq(game, get_method(name), params, 0, MLPConfig(**FAST), pre=pre)
+        L.open_pair(0, 4, 9)
+        L.open_pair(0, 6, 9)
+        with torch.no_grad():  # make Q_aug(6, 9) distinguishable from Q_k(6)
+            L.offsets.weight[L.aug_index[0, 6, 9]] -= 5.0
+            L.off_target[L.aug_index[0, 6, 9]] -= 5.0
+            L.aug_tgt_tab[L.aug_index[0, 6, 9]] -= 5.0
+        # agent, s, sl, a, r, s2, sl2, terminal
+        b = torch.tensor([[0, 4, 9, 1, -1.0, 6, 9, 0],   # next pair augmented
+                          [0, 4, 9, 1, -1.0, 6, 10, 0],  # next pair not augmented
+                          [0, 4, 9, 1, -10.0, 6, 9, 1]], dtype=torch.float64)  # terminal
+        y, used = L.aug_targets(0, b)
+        q6 = _q_k(L, 0, 6).max().item()
+        qa = L.q_aug(0, 6, 9).max().item()
+        if name == "gpcq":
+            assert used.tolist() == [True, False, False]
+            assert y[0].item() == pytest.approx(-1.0 + qa, abs=1e-4) and qa < q6 - 4
+        else:
+            assert used.tolist() == [False, False, False]
+            assert y[0].item() == pytest.approx(-1.0 + q6, abs=1e-4)
+        assert y[1].item() == pytest.approx(-1.0 + q6, abs=1e-4)
+        assert y[2].item() == -10.0
+
+
+def test_soft_targets_agree_with_forward(tunnel):
+    game, params, pre = tunnel
+    L, _ = build_cq(game, get_method("gpcq"), params, 0, MLPConfig(**FAST, target_update="soft"), pre=pre)
+    L.open_pair(0, 4, 9)
+    b = torch.tensor([[0, 2, 9, 1, -1.0, 4, 9, 0]], dtype=torch.float64)
+    y, used = L.aug_targets(0, b)
+    assert bool(used[0]) and y[0].item() == pytest.approx(-1.0 + _q_k(L, 0, 4).max().item(), abs=1e-4)
+
+
+def test_checkpoint_round_trip(tmp_path, tunnel):
+    game, params, pre = tunnel
+    for name in ("gpcq", "jsq"):
+        r = run_trial(game, get_method(name), params, 1, MLPConfig(**FAST), pre=pre, episodes=20)
+        path = tmp_path / f"{name}.pt"
+        torch.save(r.tables, path)
+        back = torch.load(path, weights_only=True)
+        assert set(back) == set(r.tables)
+        flat = lambda d: torch.utils._pytree.tree_leaves(d)
+        for a, b in zip(flat(r.tables), flat(back)):
+            assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("name", ["gpcqbd", "independent", "jsaq"])
+def test_same_seed_same_records(name, tunnel):
+    game, params, pre = tunnel
+    cfg = MLPConfig(**FAST)
+    runs = [run_trial(game, get_method(name), params, 5, cfg, pre=pre, episodes=15) for _ in range(2)]
+    for f in ("steps", "truncated", "collisions", "returns", "augmented"):
+        assert np.array_equal(getattr(runs[0], f), getattr(runs[1], f)), f
+    other = run_trial(game, get_method(name), params, 6, cfg, pre=pre, episodes=15)
+    assert not np.array_equal(other.returns, runs[0].returns)
+
+
+def test_progress_and_budget(tunnel):
+    game, params, pre = tunnel
+    seen = []
+    r = run_trial(game, get_method("cq"), Params(episodes=12, prelearn=params.prelearn), 0, MLPConfig(**FAST),
+                  pre=pre, progress=seen.append)
+    assert len(r.steps) == 12 and sum(seen) == 12
+
+
+def test_learns_tunnel_to_goal(tunnel):
+    # measured (seed 0, 1 thread): last-100 mean 12.9 steps after 400 episodes (tabular gpcq: ~11; optimum 9);
+    # the bound leaves room for seeds and platforms
+    game, params, pre = tunnel
+    r = run_trial(game, get_method("gpcq"), params, 0, MLPConfig(prelearn_episodes=400), pre=pre, episodes=400)
+    assert not r.truncated[-100:].any()
+    assert r.steps[-100:].mean() <= 20.0
+
+
+def test_config_rejects_bad_values():
+    for bad in (dict(features="pixels"), dict(hidden=[]), dict(hidden=[64, 0]), dict(lr=0.0), dict(batch_size=0),
+                dict(train_every=1.5), dict(target_update="polyak"), dict(device="tpu"), dict(tau=2.0),
+                dict(warmup=-1), dict(zero_head="yes"), dict(buffer_size=8, batch_size=64), dict(colour="red")):
+        with pytest.raises(ValueError) as e:
+            MLPConfig(**bad)
+        assert "\n" not in str(e.value)
+    assert MLPConfig(hidden=[32]).hidden == (32,)
+
+
+def test_yaml_lists_every_field_with_its_default():
+    cfg = yaml.safe_load((pathlib.Path(__file__).parents[1] / "configs/backend/mlp.yaml").read_text())
+    assert cfg.pop("name") == "mlp"
+    defaults = {f.name: getattr(MLPConfig(), f.name) for f in dataclasses.fields(MLPConfig)}
+    assert set(cfg) == set(defaults)
+    built = MLPConfig(**cfg)
+    assert built == MLPConfig()

@@ -1,12 +1,19 @@
 """The thesis's evaluation as one command: every method on every game, with the thesis's protocol.
 
-    python -m deepcq.reproduce [trials=50] [games=isr,cmu] [methods=cq,gpcq] [jobs=2] [max_steps=10000]
+    python -m deepcq.reproduce [trials=50] [games=isr,cmu] [methods=cq,gpcq] [jobs=2] [pursuit_max_steps=1000]
 
 Each (method, game) cell is a normal run directory (the same one ``train.py experiment=thesis``
 writes: ``outputs/thesis/<game>/<method>-tabular-seed0``), run through :func:`deepcq.run.run`.
 Cells run in parallel over the local cores (joblib processes), heaviest first; a finished cell is
-skipped when rerun and an unfinished one resumes from its finished trials.  The wall time of the
-last run that covered every cell is kept in ``outputs/thesis/reproduce.json`` for the report.
+skipped when rerun and an unfinished one resumes from its finished trials.  Every invocation's wall
+time is logged in ``outputs/thesis/reproduce.json``; the report states their sum.
+
+Deviation (documented in docs/results.md): the pursuit cells cap episodes at ``pursuit_max_steps``
+(default 1,000) instead of BEHAVIOUR.md's 10,000.  GCQ and GPCQ deadlock on pursuit patterns 5-7,
+so every one of their 10,000 episodes runs to the cap: at 10,000 those cells alone take about
+2 x 10^10 joint steps (hours on two cores); at 1,000 the whole protocol fits the 30-minute target.
+Runs that finish never come near the cap (their truncated share is reported).
+``pursuit_max_steps=10000`` runs the exact protocol.
 """
 
 from __future__ import annotations
@@ -36,11 +43,15 @@ def env_overrides(game: str) -> list[str]:
     return [f"env={game}"]
 
 
-def cell_config(method: str, game: str, trials: int, extra: list[str]) -> dict:
+PURSUIT_MAX_STEPS = 1_000
+
+
+def cell_config(method: str, game: str, trials: int, extra: list[str], pursuit_max_steps: int = PURSUIT_MAX_STEPS) -> dict:
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    overrides = [f"method={method}", *env_overrides(game), "experiment=thesis", f"trials={trials}",
+    cap = [f"max_steps={pursuit_max_steps}"] if game.startswith("pursuit") else []
+    overrides = [f"method={method}", *env_overrides(game), "experiment=thesis", f"trials={trials}", *cap,
                  "progress=false", "resume=true", "save_tables=first", "episodes_csv=false",
                  f"cache_dir={ROOT / '.cache' / 'prelearn'}", *extra]
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "configs")):
@@ -60,11 +71,11 @@ def is_done(run_dir: Path, trials: int) -> bool:
     return bool(s.get("complete")) and s.get("trials") == trials
 
 
-def run_cell(method: str, game: str, trials: int, out: str, extra: list[str]) -> tuple[str, str, float]:
+def run_cell(method: str, game: str, trials: int, out: str, extra: list[str], pursuit_max_steps: int) -> tuple[str, str, float]:
     """Run one cell in this process (numba single-threaded)."""
     from deepcq.run import run
 
-    cfg = cell_config(method, game, trials, extra)
+    cfg = cell_config(method, game, trials, extra, pursuit_max_steps)
     t0 = time.perf_counter()
     run(cfg, cell_dir(Path(out), method, game, cfg["seed"]), log=lambda *_: None)
     return method, game, time.perf_counter() - t0
@@ -80,7 +91,7 @@ def _cost(method: str, game: str) -> float:
 
 def parse_args(argv: list[str]) -> dict:
     opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(METHODS), "jobs": str(os.cpu_count() or 1),
-            "out": str(ROOT / "outputs" / "thesis")}
+            "out": str(ROOT / "outputs" / "thesis"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}
     extra = []
     for arg in argv:
         key, sep, value = arg.partition("=")
@@ -91,11 +102,12 @@ def parse_args(argv: list[str]) -> dict:
         else:
             extra.append(arg)
     try:
-        trials, jobs = int(opts["trials"]), int(opts["jobs"])
+        trials, jobs, cap = int(opts["trials"]), int(opts["jobs"]), int(opts["pursuit_max_steps"])
     except ValueError:
-        raise ValueError(f"trials and jobs must be integers, got trials={opts['trials']!r} jobs={opts['jobs']!r}") from None
-    if trials < 1 or jobs < 1:
-        raise ValueError(f"trials and jobs must be >= 1, got trials={trials} jobs={jobs}")
+        raise ValueError(f"trials, jobs and pursuit_max_steps must be integers, got trials={opts['trials']!r} "
+                         f"jobs={opts['jobs']!r} pursuit_max_steps={opts['pursuit_max_steps']!r}") from None
+    if trials < 1 or jobs < 1 or cap < 1:
+        raise ValueError(f"trials, jobs and pursuit_max_steps must be >= 1, got {trials}, {jobs}, {cap}")
     games = [g for g in opts["games"].split(",") if g]
     methods = [m for m in opts["methods"].split(",") if m]
     for g in games:
@@ -104,7 +116,8 @@ def parse_args(argv: list[str]) -> dict:
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
-    return {"trials": trials, "jobs": jobs, "games": games, "methods": methods, "out": Path(opts["out"]), "extra": extra}
+    return {"trials": trials, "jobs": jobs, "games": games, "methods": methods, "out": Path(opts["out"]), "extra": extra,
+            "pursuit_max_steps": cap}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,18 +138,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(cells)} cells, {len(cells) - len(todo)} already finished, {len(todo)} to run on {args['jobs']} jobs")
     t0 = time.perf_counter()
     results = Parallel(n_jobs=args["jobs"], return_as="generator_unordered")(
-        delayed(run_cell)(m, g, args["trials"], str(args["out"]), args["extra"]) for m, g in todo
+        delayed(run_cell)(m, g, args["trials"], str(args["out"]), args["extra"], args["pursuit_max_steps"]) for m, g in todo
     )
     for method, game, seconds in tqdm(results, total=len(todo), desc="cells", unit="cell"):
         tqdm.write(f"{method:12s} {game:16s} {seconds:8.1f} s")
     wall = time.perf_counter() - t0
-    full = set(args["games"]) == set(GAMES) and set(args["methods"]) == set(METHODS)
     print(f"wall time {wall:.0f} s for {len(todo)} cells")
-    if full and len(todo) == len(cells):
-        dio.write_json(args["out"] / "reproduce.json", {
-            "wall_s": wall, "trials": args["trials"], "jobs": args["jobs"], "cells": len(cells),
-            "extra": args["extra"], "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "cpus": os.cpu_count(),
+    if todo:  # every invocation that ran cells is logged; the report sums them
+        log_path = args["out"] / "reproduce.json"
+        log = json.loads(log_path.read_text()) if log_path.exists() else {"runs": []}
+        log["runs"].append({
+            "wall_s": wall, "cells_run": len(todo), "trials": args["trials"], "jobs": args["jobs"],
+            "cpus": os.cpu_count(), "extra": args["extra"], "pursuit_max_steps": args["pursuit_max_steps"],
+            "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
         })
+        dio.write_json(log_path, log)
     return 0
 
 

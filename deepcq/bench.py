@@ -2,6 +2,9 @@
 
 ``python -m deepcq.bench [--json PATH] [--methods M ...] [--envs E ...] [--episodes N] [--backends B ...]``
 
+``python -m deepcq.bench scaling [--json PATH]`` and ``python -m deepcq.bench learning [--json PATH]``:
+the scaling study on generated mazes (:mod:`deepcq.scaling`, docs/scaling.md).
+
 For every backend, method and game it times the multi-agent phase (``phase="multi"``) and, once per
 game, prelearning (``phase="prelearn"``, shared by the six CQ-family methods: its record's method is
 ``"cq-family"``).  ``agent_steps`` = joint steps times the number of agents that play them
@@ -263,6 +266,11 @@ def _pin_one_cpu(cpu: int | None) -> int | None:
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] in (["scaling"], ["learning"]):  # the scaling study on generated mazes (deepcq/scaling.py)
+        from deepcq import scaling
+
+        return getattr(scaling, f"{args[0]}_main")(args[1:])
     ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the records as JSON lines")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), metavar="M", help=f"default: all ({', '.join(METHODS)})")
@@ -280,7 +288,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--cpu", type=int, default=None, help="the CPU to pin to (default: the last allowed one)")
     ap.add_argument("--no-pin", dest="pin", action="store_false", help="do not pin the process to one CPU")
     ap.add_argument("--python-worker", metavar="JOBS", help=argparse.SUPPRESS)
-    opts = ap.parse_args(argv)
+    opts = ap.parse_args(args)
     if opts.python_worker:
         _python_worker(opts.python_worker)
         return []

@@ -1,0 +1,541 @@
+"""Scaling study on generated mazes: ``python -m deepcq.bench scaling`` and ``python -m deepcq.bench learning``.
+
+``scaling [--json PATH] [--figure PATH] [--sizes ...] [--agents ...]``: for every grid size and agent
+count, a generated maze (:func:`deepcq.envs.generated.generated_game`, ``goal_mode="swap"``,
+``seed=0``) and every method of :data:`SCALING_METHODS`, one record with
+
+* ``agent_steps_per_s``: joint steps times agents (:attr:`TrialResult.agent_steps`) per second of
+  the multi-agent phase (learner construction excluded, compile excluded by a warm-up);
+* ``table_bytes``: the bytes of every array (and tensor) the learner holds after training, counted
+  once each: dense tables (``Q_k``, ``ER_k``, stage-1 windows, ...) plus the sparse tables at their
+  allocated capacity (augmented rows, stage-2 windows, their key maps); baselines: the Q-table;
+* ``tracemalloc_peak_bytes`` (tabular): the peak of numpy allocations during construction and
+  training, transient copies when a sparse table doubles included (torch memory is not traced);
+* ``augmented_pairs`` and ``w2_rows`` (CQ family): pairs opened (all agents) and stage-2 windows;
+* ``status``: ``ok``; ``refused`` (JSQ/JSAQ table, or the mlp backend's dense pair maps, over
+  ``--memory-limit``: ``need_bytes`` says how much it would take); ``infeasible`` (the maze is too small
+  for that many agents); ``open`` (backend missing).
+
+Prelearning is *not* run by default: the CQ family gets the exact single-agent tables (``Q_k`` of
+the shortest paths, ``ER_k`` the deterministic single-agent rewards), which is what prelearning
+converges to; real prelearning on 128 x 128 needs more than 3,000 episodes per agent
+(``--prelearn-episodes N`` runs it instead).
+
+``learning [--json PATH]``: steps to goal of independent, GPCQ and GPCQwU (tabular) with real
+prelearning on generated mazes, against the exact optimum (:func:`deepcq.envs.solve.min_joint_steps`)
+where the joint search fits, else the lower bound (longest single-agent shortest path).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+from deepcq.envs.game import DEFAULT_REWARDS, Game
+from deepcq.envs.generated import generated_game
+from deepcq.envs.solve import MAX_JOINT_STATES, distances_from, lower_bound_steps, min_joint_steps
+from deepcq.methods import get_method
+from deepcq.params import Params, Prelearn
+from deepcq.tabular.learner import (DEFAULT_MEMORY_LIMIT, CQLearner, Prelearned, prelearn, run_baseline, run_cq,
+                                    table_bytes)
+
+SIZES = (8, 16, 32, 64, 128)
+AGENTS = (2, 4, 8)
+SCALING_METHODS = ("independent", "jsq", "jsaq", "gpcq", "gpcq-mlp")
+SCALING_COMMAND = "python -m deepcq.bench scaling --json docs/figures/scaling.json"  # figure: docs/figures/scaling.png
+LEARNING_COMMAND = "python -m deepcq.bench learning --json docs/figures/learning.json"
+RECORD_KEYS = ("size", "n_agents", "cells", "method", "backend", "status", "episodes", "agent_steps", "seconds",
+               "agent_steps_per_s", "table_bytes", "tracemalloc_peak_bytes", "need_bytes", "augmented_pairs",
+               "w2_rows", "dense_bytes", "sparse_bytes", "sparse_rows", "setup_s", "reason")
+
+
+# -- helpers --------------------------------------------------------------------------------------
+
+
+def exact_prelearned(game: Game) -> Prelearned:
+    """The tables prelearning converges to on a maze: shortest-path ``Q_k``, deterministic ``ER_k``."""
+    if game.kind != "maze" or not np.allclose(game.rewards, [DEFAULT_REWARDS[k] for k in ("move", "wall", "collision", "goal")]):
+        raise ValueError("exact_prelearned needs a maze with the default rewards")
+    n, S = game.n_agents, game.n_states
+    q = np.zeros((n, S, 4))
+    er = np.full((n, S, 4), -1.0)
+    for k in range(n):
+        goal = int(game.goals[k])
+        d = distances_from(game, goal)  # moves are symmetric: distance to the goal
+        at_goal = game.nbr == goal
+        # the arriving move gets 0 and ends the episode; every other move or bump -1, then V(s') = -(d(s') - 1)
+        q[k] = np.where(at_goal, 0.0, -d[game.nbr].astype(float))
+        er[k] = np.where(at_goal, 0.0, -1.0)
+    return Prelearned(q, er, np.full((n, S, 4), 20, np.int64), np.zeros((n, 0), np.int64))
+
+
+def nbytes(*objs) -> int:
+    """Bytes of the numpy arrays and torch tensors reachable from ``objs`` (dicts, lists, objects,
+    modules, optimizers), each buffer counted once."""
+    seen, total = set(), 0
+    stack, visited = list(objs), set()
+    try:
+        import torch
+    except ImportError:  # pragma: no cover
+        torch = None
+    while stack:
+        o = stack.pop()
+        if id(o) in visited:
+            continue
+        visited.add(id(o))
+        if isinstance(o, np.ndarray):
+            base = o
+            while isinstance(base.base, np.ndarray):
+                base = base.base
+            key = ("np", base.__array_interface__["data"][0])
+            if key not in seen:
+                seen.add(key)
+                total += base.nbytes
+        elif torch is not None and isinstance(o, torch.Tensor):
+            if o.is_sparse:
+                stack += [o._indices(), o._values()]
+                continue
+            st = o.untyped_storage()
+            key = ("np", st.data_ptr())  # a tensor made by torch.from_numpy shares the array's buffer
+            if key not in seen and st.nbytes():
+                seen.add(key)
+                total += st.nbytes()
+        elif torch is not None and isinstance(o, torch.nn.Module):
+            stack += list(o.parameters()) + list(o.buffers())
+        elif torch is not None and isinstance(o, torch.optim.Optimizer):
+            for state in o.state.values():
+                stack += list(state.values())
+        elif isinstance(o, dict):
+            stack += list(o.values())
+        elif isinstance(o, (list, tuple)):
+            stack += list(o)
+        elif hasattr(o, "__dict__") and not isinstance(o, type) and type(o).__module__.startswith(("deepcq", "torch")):
+            stack += list(vars(o).values())
+    return total
+
+
+def mlp_pair_bytes(game: Game) -> int:
+    """At least what the mlp CQ learner allocates for its dense per-pair maps (``n * S * S`` rows: pair and
+    stage-2 indices, augmented rows, offsets and their copies, read off deepcq/neural/learner.py)."""
+    n, S = game.n_agents, game.n_states
+    return n * S * S * (8 + 4 * 8 + 4 * 4 + 5 * 8 + 3 * 4 * 4)
+
+
+def _record(**kw) -> dict:
+    rec = {k: None for k in RECORD_KEYS}
+    rec.update(kw)
+    if rec.get("agent_steps") and rec.get("seconds"):
+        rec["agent_steps_per_s"] = rec["agent_steps"] / rec["seconds"]
+    return rec
+
+
+def _neural():
+    try:
+        from deepcq import neural
+    except ImportError:
+        return None
+    return neural if hasattr(neural, "run_trial") and hasattr(neural, "build_cq") else None
+
+
+# -- the scaling benchmark ------------------------------------------------------------------------
+
+
+def _pre_for(game: Game, opts, seed: int) -> Prelearned:
+    if opts.prelearn_episodes:
+        return prelearn(game, Prelearn(episodes=opts.prelearn_episodes), seed)
+    return exact_prelearned(game)
+
+
+def _median_of(fn, repeat: int) -> dict:
+    """Run a measurement ``repeat`` times (each from scratch, deterministic); the record of the median speed."""
+    recs = sorted((fn() for _ in range(max(1, repeat))), key=lambda r: r["agent_steps_per_s"] or 0.0)
+    rec = recs[len(recs) // 2]
+    if len(recs) > 1:
+        rec["reason"] = f"median of {len(recs)} runs: " + ", ".join(_si(r["agent_steps_per_s"]) for r in recs)
+    return rec
+
+
+def _bench_cq(game: Game, method: str, params: Params, pre: Prelearned, opts, base: dict) -> dict:
+    return _median_of(lambda: _bench_cq_once(game, method, params, pre, opts, base), opts.repeat)
+
+
+def _bench_cq_once(game: Game, method: str, params: Params, pre: Prelearned, opts, base: dict) -> dict:
+    m = get_method(method)
+    tracemalloc.start()
+    learner = CQLearner(game, m, params, pre, opts.seed)
+    steps = seconds = episodes = 0
+    chunk = opts.chunk
+    while steps < opts.budget and episodes < opts.max_episodes:
+        chunk = min(chunk, opts.max_episodes - episodes)
+        res = learner.train(chunk)
+        steps += res.agent_steps
+        seconds += res.wall_s
+        episodes += chunk
+        # later calls: about a fifth of the budget each, so the per-call overhead stays negligible
+        chunk = max(opts.chunk, int(0.2 * opts.budget * episodes / max(steps, 1)))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    st = learner.state
+    return _record(**base, method=method, backend="tabular", status="ok", episodes=episodes, agent_steps=steps,
+                   seconds=seconds, table_bytes=nbytes(st), tracemalloc_peak_bytes=peak,
+                   augmented_pairs=int(st.aug_used[0]), w2_rows=int(st.w2_used[0]),
+                   dense_bytes=nbytes(st.q, st.er, st.er_n, st.w1_buf, st.w1_n, st.aug_state_n),
+                   sparse_bytes=nbytes(st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.w2_keys, st.w2_rows,
+                                       st.w2_buf, st.w2_n),
+                   sparse_rows=int(st.aug_q.shape[0] + st.w2_buf.shape[0]))
+
+
+def _bench_baseline(game: Game, method: str, params: Params, opts, base: dict) -> dict:
+    m = get_method(method)
+    need = table_bytes(game, m.family)
+    if need > opts.memory_limit:
+        return _record(**base, method=method, backend="tabular", status="refused", need_bytes=need,
+                       reason=f"table of {need:.3g} bytes over memory_limit {opts.memory_limit}")
+    return _median_of(lambda: _bench_baseline_once(game, m, params, opts, base, need), opts.repeat)
+
+
+def _bench_baseline_once(game: Game, m, params: Params, opts, base: dict, need: int) -> dict:
+    method = m.name
+    tracemalloc.start()
+    res = run_baseline(game, m, params, opts.seed, episodes=opts.baseline_episodes, memory_limit=opts.memory_limit)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return _record(**base, method=method, backend="tabular", status="ok", episodes=opts.baseline_episodes,
+                   agent_steps=res.agent_steps, seconds=res.wall_s, table_bytes=nbytes(res.tables["q"]),
+                   tracemalloc_peak_bytes=peak, need_bytes=need)
+
+
+def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) -> dict:
+    neural = _neural()
+    if neural is None:
+        return _record(**base, method="gpcq", backend="mlp", status="open", reason="deepcq.neural.run_trial missing")
+    need = mlp_pair_bytes(game)
+    if need > opts.memory_limit:
+        return _record(**base, method="gpcq", backend="mlp", status="refused", need_bytes=need,
+                       reason=f"dense n*S*S pair maps of the mlp learner, at least {need:.3g} bytes, over memory_limit")
+    if base["size"] not in opts.mlp_sizes:
+        return _record(**base, method="gpcq", backend="mlp", status="skipped", need_bytes=need,
+                       reason=f"size not in --mlp-sizes {opts.mlp_sizes} (time budget)")
+    import dataclasses
+
+    short = dataclasses.replace(game, max_steps=opts.mlp_max_steps)
+    t0 = time.perf_counter()
+    cfg = neural.MLPConfig(prelearn_episodes=0, num_threads=1)
+    learner, _ = neural.build_cq(short, get_method("gpcq"), params, opts.seed, cfg, pre)
+    setup = time.perf_counter() - t0
+    res = learner.train(opts.mlp_episodes)
+    aug = int(np.asarray(learner.aug_used)[0]) if hasattr(learner, "aug_used") else None
+    return _record(**base, method="gpcq", backend="mlp", status="ok", episodes=opts.mlp_episodes,
+                   agent_steps=res.agent_steps, seconds=res.wall_s, table_bytes=nbytes(learner), need_bytes=need,
+                   augmented_pairs=aug, setup_s=setup,
+                   reason=f"untrained nets (prelearn_episodes=0), max_steps={opts.mlp_max_steps}")
+
+
+def _warm_up(opts) -> None:
+    g = generated_game(8, 2, 0, "swap", max_steps=50)
+    pre = exact_prelearned(g)
+    for m in ("gpcq",):
+        run_cq(g, get_method(m), Params(), pre, 0, episodes=2)
+    for m in ("independent", "jsq", "jsaq"):
+        run_baseline(g, get_method(m), Params(), 0, episodes=2)
+    neural = _neural() if "gpcq-mlp" in opts.methods else None
+    if neural is not None:
+        learner, _ = neural.build_cq(g, get_method("gpcq"), Params(), 0, neural.MLPConfig(prelearn_episodes=0, num_threads=1), pre)
+        learner.train(2)
+
+
+def scaling(opts) -> list[dict]:
+    _warm_up(opts)
+    params = Params()
+    records = []
+    for size in opts.sizes:
+        for n in opts.agents:
+            base = {"size": size, "n_agents": n}
+            try:
+                game = generated_game(size, n, opts.seed, "swap", max_steps=opts.max_steps)
+            except ValueError as exc:
+                for meth in opts.methods:
+                    method, backend = (meth[:-4], "mlp") if meth.endswith("-mlp") else (meth, "tabular")
+                    records.append(_record(**base, method=method, backend=backend, status="infeasible", reason=str(exc)))
+                continue
+            base["cells"] = game.n_cells
+            pre = _pre_for(game, opts, opts.seed) if any(get_method(m.removesuffix("-mlp")).prelearns
+                                                         for m in opts.methods) else None
+            for meth in opts.methods:
+                if meth == "gpcq-mlp":
+                    rec = _bench_mlp(game, params, pre, opts, base)
+                elif get_method(meth).prelearns:
+                    rec = _bench_cq(game, meth, params, pre, opts, base)
+                else:
+                    rec = _bench_baseline(game, meth, params, opts, base)
+                records.append(rec)
+                if opts.verbose:
+                    print(_row(rec), flush=True)
+    return records
+
+
+def _si(x) -> str:
+    if x is None:
+        return "-"
+    for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
+        if abs(x) >= scale:
+            return f"{x / scale:.3g}{unit}"
+    return f"{x:.3g}"
+
+
+def _row(r: dict) -> str:
+    name = r["method"] + ("" if r["backend"] == "tabular" else f" ({r['backend']})")
+    mem = r["table_bytes"] if r["status"] == "ok" else r["need_bytes"]
+    return (f"| {r['size']} | {r['n_agents']} | {r['cells'] if r['cells'] is not None else '-'} | {name} | {r['status']} | "
+            f"{_si(r['agent_steps_per_s'])} | {_si(mem)}{'' if r['status'] == 'ok' else ' needed' if mem else ''} | "
+            f"{_si(r['tracemalloc_peak_bytes'])} | {r['augmented_pairs'] if r['augmented_pairs'] is not None else '-'} | "
+            f"{r['w2_rows'] if r['w2_rows'] is not None else '-'} |")
+
+
+def markdown_table(records: list[dict]) -> str:
+    head = ("| size | agents | cells | method | status | agent-steps/s | table bytes | tracemalloc peak | aug. pairs "
+            "| stage-2 rows |\n|---|---|---|---|---|---|---|---|---|---|")
+    return "\n".join([head] + [_row(r) for r in records])
+
+
+def fits(records: list[dict]) -> dict:
+    """Least-squares slopes on log-log axes, per method (``ok`` records only)."""
+    out = {}
+    for key in sorted({(r["method"], r["backend"]) for r in records}):
+        rs = [r for r in records if (r["method"], r["backend"]) == key and r["status"] == "ok"]
+        if len(rs) < 3:
+            continue
+        x = np.log([r["cells"] * r["n_agents"] for r in rs])
+        res = {"points": len(rs),
+               "memory_vs_cells_x_agents": float(np.polyfit(x, np.log([r["table_bytes"] for r in rs]), 1)[0]),
+               "speed_vs_cells_x_agents": float(np.polyfit(x, np.log([r["agent_steps_per_s"] for r in rs]), 1)[0])}
+        by_n = {}
+        for n in sorted({r["n_agents"] for r in rs}):
+            sub = [r for r in rs if r["n_agents"] == n]
+            if len(sub) >= 2:
+                xc = np.log([r["cells"] for r in sub])
+                by_n[n] = {"memory_vs_cells": float(np.polyfit(xc, np.log([r["table_bytes"] for r in sub]), 1)[0]),
+                           "speed_vs_cells": float(np.polyfit(xc, np.log([r["agent_steps_per_s"] for r in sub]), 1)[0])}
+        res["at_fixed_agents"] = by_n
+        if key == ("gpcq", "tabular"):
+            # table bytes = a * cells * agents + b * sparse rows + c, least squares (no cells^2 term needed)
+            A = np.array([[r["cells"] * r["n_agents"], r["sparse_rows"], 1.0] for r in rs], dtype=float)
+            y = np.array([r["table_bytes"] for r in rs], dtype=float)
+            coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+            res["linear_model"] = {"bytes_per_cell_agent": float(coef[0]), "bytes_per_sparse_row": float(coef[1]),
+                                   "constant": float(coef[2]),
+                                   "max_relative_residual": float(np.max(np.abs(A @ coef - y) / y))}
+            A2 = np.hstack([A, np.array([[r["cells"] ** 2] for r in rs], dtype=float)])
+            coef2, *_ = np.linalg.lstsq(A2, y, rcond=None)
+            res["with_cells_squared_term"] = {"bytes_per_cell_squared": float(coef2[3])}
+            res["dense_bytes_per_agent_state"] = DENSE_BYTES_PER_AGENT_STATE
+            res["dense_is_exactly_linear"] = all(r["dense_bytes"] == DENSE_BYTES_PER_AGENT_STATE * r["cells"] * r["n_agents"]
+                                                 for r in rs)
+            big = [r for r in rs if r["size"] >= 32]
+            if len(big) >= 3:
+                xb = np.log([r["cells"] * r["n_agents"] for r in big])
+                res["memory_vs_cells_x_agents_from_32"] = float(np.polyfit(xb, np.log([r["table_bytes"] for r in big]), 1)[0])
+        out[f"{key[0]}-{key[1]}"] = res
+    return out
+
+
+#: float64 Q, ER, int64 ER counts, 20-reward stage-1 windows and their counts, per (agent, state, action),
+#: and the per-(agent, state) count of augmented pairs: the tabular CQ learner's dense part.
+DENSE_BYTES_PER_AGENT_STATE = 4 * (8 + 8 + 8 + 20 * 8 + 8) + 8
+
+
+def speed_ratios(records: list[dict], method="gpcq", backend="tabular") -> dict:
+    """Agent-steps/s at the smallest size over that at the largest, per agent count."""
+    out = {}
+    for n in sorted({r["n_agents"] for r in records}):
+        rs = sorted((r for r in records if r["method"] == method and r["backend"] == backend and r["n_agents"] == n
+                     and r["status"] == "ok"), key=lambda r: r["size"])
+        if len(rs) >= 2:
+            out[n] = {"from": rs[0]["size"], "to": rs[-1]["size"],
+                      "ratio": rs[0]["agent_steps_per_s"] / rs[-1]["agent_steps_per_s"]}
+    return out
+
+
+def figure(records: list[dict], path: Path, command: str, memory_limit: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.8))
+    styles = {("independent", "tabular"): "C0", ("jsq", "tabular"): "C1", ("jsaq", "tabular"): "C2",
+              ("gpcq", "tabular"): "C3", ("gpcq", "mlp"): "C4"}
+    markers = {2: "o", 4: "s", 8: "^", 16: "D"}
+    for key, colour in styles.items():
+        label = key[0] + ("" if key[1] == "tabular" else " (mlp)")
+        for n, marker in markers.items():
+            rs = sorted((r for r in records if (r["method"], r["backend"]) == key and r["n_agents"] == n
+                         and r["status"] == "ok"), key=lambda r: r["size"])
+            if rs:
+                x = [r["cells"] * n for r in rs]
+                ax1.plot(x, [r["agent_steps_per_s"] for r in rs], marker=marker, color=colour, ls="-", lw=1,
+                         label=f"{label}, {n} agents")
+                ax2.plot(x, [r["table_bytes"] for r in rs], marker=marker, color=colour, ls="-", lw=1)
+            refused = [r for r in records if (r["method"], r["backend"]) == key and r["n_agents"] == n
+                       and r["status"] == "refused" and r["need_bytes"] and r["need_bytes"] < 1e14]
+            if refused:
+                ax2.scatter([r["cells"] * n for r in refused], [r["need_bytes"] for r in refused], marker=marker,
+                            facecolors="none", edgecolors=colour)
+    ax2.axhline(memory_limit, color="k", ls="--", lw=0.8)
+    ax2.text(0.02, memory_limit * 1.5, f"memory_limit {memory_limit / 2**30:.0f} GiB", fontsize=8,
+             transform=ax2.get_yaxis_transform())
+    for ax, title in ((ax1, "agent-steps/s (multi-agent phase)"), (ax2, "learner's table bytes (hollow: refused, needed)")):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("free cells x agents")
+        ax.set_title(title, fontsize=10)
+        ax.grid(True, which="major", lw=0.3)
+    ax1.legend(fontsize=6, ncol=2)
+    fig.suptitle(f"generated mazes, sizes {sorted({r['size'] for r in records})}: {command}", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def scaling_main(argv: list[str]) -> list[dict]:
+    ap = argparse.ArgumentParser(prog="python -m deepcq.bench scaling", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="write {config, records, fits} as JSON")
+    ap.add_argument("--figure", metavar="PATH", default="docs/figures/scaling.png", help="log-log figure ('' : none)")
+    ap.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
+    ap.add_argument("--agents", nargs="+", type=int, default=list(AGENTS))
+    ap.add_argument("--methods", nargs="+", default=list(SCALING_METHODS), choices=SCALING_METHODS)
+    ap.add_argument("--budget", type=int, default=5_000_000, help="agent-steps per CQ-family measurement (at least)")
+    ap.add_argument("--chunk", type=int, default=20, help="CQ episodes per training call")
+    ap.add_argument("--max-episodes", type=int, default=2000, help="CQ episodes at most")
+    ap.add_argument("--baseline-episodes", type=int, default=50)
+    ap.add_argument("--max-steps", type=int, default=2000, help="episode cap of the generated games")
+    ap.add_argument("--prelearn-episodes", type=int, default=0, help="0: exact single-agent tables (default)")
+    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=[8, 16, 32, 64], help="sizes to run gpcq-mlp at")
+    ap.add_argument("--mlp-episodes", type=int, default=5)
+    ap.add_argument("--mlp-max-steps", type=int, default=200)
+    ap.add_argument("--memory-limit", type=int, default=DEFAULT_MEMORY_LIMIT)
+    ap.add_argument("--repeat", type=int, default=3, help="tabular measurements: median of this many runs")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quiet", dest="verbose", action="store_false")
+    opts = ap.parse_args(argv)
+    for name in ("budget", "chunk", "max_episodes", "baseline_episodes", "max_steps", "mlp_episodes", "mlp_max_steps"):
+        if getattr(opts, name) < 1:
+            ap.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(opts, name)}")
+    t0 = time.perf_counter()
+    records = scaling(opts)
+    wall = time.perf_counter() - t0
+    print(markdown_table(records))
+    result = {"command": "python -m deepcq.bench scaling " + " ".join(argv), "wall_s": wall,
+              "config": {k: v for k, v in vars(opts).items() if k not in ("json", "figure", "verbose")},
+              "records": records, "fits": fits(records), "gpcq_speed_ratio": speed_ratios(records)}
+    print(json.dumps({"fits": result["fits"], "gpcq_speed_ratio": result["gpcq_speed_ratio"], "wall_s": wall}, indent=1))
+    if opts.json:
+        Path(opts.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(opts.json).write_text(json.dumps(result, indent=1) + "\n")
+    if opts.figure:
+        figure(records, Path(opts.figure), result["command"], opts.memory_limit)
+    return records
+
+
+# -- learning at scale ----------------------------------------------------------------------------
+
+LEARN_SIZES = (16, 32, 64)
+LEARN_AGENTS = (2, 4)
+LEARN_METHODS = ("independent", "gpcq", "gpcqwu")
+
+
+def optimum(game: Game) -> tuple[int, str]:
+    if game.n_cells ** game.n_agents <= MAX_JOINT_STATES:
+        return min_joint_steps(game), "exact"
+    return lower_bound_steps(game), "lower bound"
+
+
+def learning(opts) -> list[dict]:
+    records = []
+    for size in opts.sizes:
+        for n in opts.agents:
+            game = generated_game(size, n, opts.seed, opts.goal_mode)
+            best, kind = optimum(game)
+            pre_eps = opts.prelearn_episodes.get(size, max(opts.prelearn_episodes.values()))
+            t0 = time.perf_counter()
+            pre = prelearn(game, Prelearn(episodes=pre_eps), opts.seed)
+            pre_s = time.perf_counter() - t0
+            for meth in opts.methods:
+                m = get_method(meth)
+                episodes = opts.cq_episodes if m.prelearns else opts.baseline_episodes
+                params = Params(episodes=episodes)
+                tails, truncs, augs, wall = [], [], [], 0.0
+                for trial in range(opts.trials):
+                    if m.prelearns:
+                        res = run_cq(game, m, params, pre, opts.seed + trial)
+                    else:
+                        res = run_baseline(game, m, params, opts.seed + trial)
+                    tails.append(res.steps[-100:])
+                    truncs.append(res.truncated[-100:])
+                    augs.append(int(res.augmented[-1].sum()))
+                    wall += res.wall_s
+                tail = np.concatenate(tails).astype(float)
+                rec = {"size": size, "n_agents": n, "cells": game.n_cells, "goal_mode": opts.goal_mode,
+                       "method": meth, "backend": "tabular", "trials": opts.trials, "episodes": episodes,
+                       "prelearn_episodes": pre_eps if m.prelearns else 0,
+                       "prelearn_s": pre_s if m.prelearns else 0.0, "steps_mean": float(tail.mean()),
+                       "steps_std": float(tail.std(ddof=1)) if len(tail) > 1 else 0.0,
+                       "finished_share": float(1 - np.concatenate(truncs).mean()), "optimum": best,
+                       "optimum_kind": kind, "ratio_to_optimum": float(tail.mean() / best),
+                       "augmented_pairs_all_agents": float(np.mean(augs)), "learn_s": wall}
+                records.append(rec)
+                if opts.verbose:
+                    print(_learn_row(rec), flush=True)
+    return records
+
+
+def _learn_row(r: dict) -> str:
+    return (f"| {r['size']} | {r['n_agents']} | {r['cells']} | {r['method']} | {r['steps_mean']:.1f} ± {r['steps_std']:.1f} | "
+            f"{r['finished_share']:.2f} | {r['optimum']} ({r['optimum_kind']}) | {r['ratio_to_optimum']:.2f} | "
+            f"{r['augmented_pairs_all_agents']:.0f} | {r['learn_s'] + r['prelearn_s']:.1f} |")
+
+
+def learning_table(records: list[dict]) -> str:
+    head = ("| size | agents | cells | method | steps (last 100, pooled) | finished | optimum | steps / optimum "
+            "| aug. pairs (all agents) | seconds |\n|---|---|---|---|---|---|---|---|---|---|")
+    return "\n".join([head] + [_learn_row(r) for r in records])
+
+
+def learning_main(argv: list[str]) -> list[dict]:
+    ap = argparse.ArgumentParser(prog="python -m deepcq.bench learning",
+                                 description="steps to goal on generated mazes against the optimum")
+    ap.add_argument("--json", metavar="PATH")
+    ap.add_argument("--sizes", nargs="+", type=int, default=list(LEARN_SIZES))
+    ap.add_argument("--agents", nargs="+", type=int, default=list(LEARN_AGENTS))
+    ap.add_argument("--methods", nargs="+", default=list(LEARN_METHODS))
+    ap.add_argument("--goal-mode", default="swap", choices=("swap", "shared"))
+    ap.add_argument("--trials", type=int, default=3)
+    ap.add_argument("--cq-episodes", type=int, default=2000)
+    ap.add_argument("--baseline-episodes", type=int, default=4000)
+    ap.add_argument("--prelearn", nargs="+", default=["16:3000", "32:5000", "64:10000"], metavar="SIZE:EPISODES",
+                    help="prelearning episodes per size")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quiet", dest="verbose", action="store_false")
+    opts = ap.parse_args(argv)
+    try:
+        opts.prelearn_episodes = {int(a): int(b) for a, b in (s.split(":") for s in opts.prelearn)}
+        for m in opts.methods:
+            get_method(m)
+    except ValueError as exc:
+        ap.error(str(exc))
+    t0 = time.perf_counter()
+    records = learning(opts)
+    print(learning_table(records))
+    result = {"command": "python -m deepcq.bench learning " + " ".join(argv), "wall_s": time.perf_counter() - t0,
+              "config": {k: v for k, v in vars(opts).items() if k not in ("json", "verbose")}, "records": records}
+    if opts.json:
+        Path(opts.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(opts.json).write_text(json.dumps(result, indent=1) + "\n")
+    return records
+

@@ -303,6 +303,36 @@ def markdown_table(records: list[dict]) -> str:
     return "\n".join([head] + [_row(r) for r in records])
 
 
+def compact_table(records: list[dict]) -> str:
+    """One row per (size, agents): each method's agent-steps/s and table bytes ('refused: needed bytes')."""
+    keys = []
+    for r in records:
+        k = (r["method"], r["backend"])
+        if k not in keys:
+            keys.append(k)
+    names = [m + ("" if b == "tabular" else f" ({b})") for m, b in keys]
+    lines = ["| size | agents | cells | " + " | ".join(names) + " | GPCQ aug. pairs / stage-2 rows |",
+             "|---|---|---|" + "---|" * len(keys) + "---|"]
+    for size, n in dict.fromkeys((r["size"], r["n_agents"]) for r in records):
+        rs = {(r["method"], r["backend"]): r for r in records if (r["size"], r["n_agents"]) == (size, n)}
+        cells = next((r["cells"] for r in rs.values() if r["cells"] is not None), None)
+        row = [str(size), str(n), str(cells) if cells else "-"]
+        for k in keys:
+            r = rs.get(k)
+            if r is None:
+                row.append("")
+            elif r["status"] == "ok":
+                row.append(f"{_si(r['agent_steps_per_s'])}/s, {_si(r['table_bytes'])}B")
+            elif r["status"] == "refused":
+                row.append(f"refused ({_si(r['need_bytes'])}B)")
+            else:
+                row.append(r["status"])
+        g = rs.get(("gpcq", "tabular"))
+        row.append(f"{g['augmented_pairs']} / {g['w2_rows']}" if g and g["status"] == "ok" else "-")
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def fits(records: list[dict]) -> dict:
     """Least-squares slopes on log-log axes, per method (``ok`` records only)."""
     out = {}
@@ -431,6 +461,8 @@ def scaling_main(argv: list[str]) -> list[dict]:
     records = scaling(opts)
     wall = time.perf_counter() - t0
     print(markdown_table(records))
+    print()
+    print(compact_table(records))
     result = {"command": "python -m deepcq.bench scaling " + " ".join(argv), "wall_s": wall,
               "config": {k: v for k, v in vars(opts).items() if k not in ("json", "figure", "verbose")},
               "records": records, "fits": fits(records), "gpcq_speed_ratio": speed_ratios(records)}
@@ -441,6 +473,18 @@ def scaling_main(argv: list[str]) -> list[dict]:
     if opts.figure:
         figure(records, Path(opts.figure), result["command"], opts.memory_limit)
     return records
+
+
+def tables_main(argv: list[str]) -> None:
+    """``python -m deepcq.scaling PATH.json``: print the tables of a saved scaling or learning run."""
+    data = json.loads(Path(argv[0]).read_text())
+    print(f"command: {data['command']}  ({data['wall_s']:.0f} s)")
+    recs = data["records"]
+    if recs and "optimum" in recs[0]:
+        print(learning_table(recs))
+    else:
+        print(compact_table(recs))
+        print(json.dumps({"fits": data["fits"], "gpcq_speed_ratio": data["gpcq_speed_ratio"]}, indent=1))
 
 
 # -- learning at scale ----------------------------------------------------------------------------
@@ -539,3 +583,9 @@ def learning_main(argv: list[str]) -> list[dict]:
         Path(opts.json).write_text(json.dumps(result, indent=1) + "\n")
     return records
 
+
+
+if __name__ == "__main__":
+    import sys
+
+    tables_main(sys.argv[1:])

@@ -206,7 +206,33 @@ def _python_worker(spec_path: str) -> None:
 
 
 #: backend name -> function(games, methods, options) -> records
-BACKENDS: dict[str, Callable[[dict, list, argparse.Namespace], list[dict]]] = {"tabular": bench_tabular}
+def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespace) -> list[dict]:
+    """The neural backend: multi-agent phase (after neural prelearning, timed apart) on one thread."""
+    import torch
+
+    from deepcq.neural import MLPConfig, build_cq, run_trial
+
+    torch.set_num_threads(1)
+    config = MLPConfig()
+    params = Params(prelearn=Prelearn(episodes=opts.prelearn_episodes))
+    episodes = opts.mlp_episodes
+    records = []
+    for env, game in games.items():
+        pre = prelearn(game, params.prelearn, opts.seed) if any(get_method(m).prelearns for m in methods) else None
+        for m in methods:
+            method = get_method(m)
+            if method.prelearns:
+                t0 = time.perf_counter()
+                learner, steps = build_cq(game, method, params, opts.seed, config, pre)
+                records.append(record(m, env, "mlp", "prelearn", int(steps.sum()), time.perf_counter() - t0))
+                res = learner.train(episodes)
+            else:
+                res = run_trial(game, method, params, opts.seed, config, episodes=episodes)
+            records.append(record(m, env, "mlp", "multi", res.agent_steps, res.wall_s))
+    return records
+
+
+BACKENDS: dict[str, Callable[[dict, list, argparse.Namespace], list[dict]]] = {"tabular": bench_tabular, "mlp": bench_mlp}
 
 
 def public(rec: dict) -> dict:
@@ -279,6 +305,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
                     "10,000 for the CQ family, 20,000 for the baselines)")
     ap.add_argument("--prelearn-episodes", type=int, default=10_000)
     ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BACKENDS))
+    ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=5, help="repeat runs shorter than --min-seconds up to this often")
     ap.add_argument("--min-seconds", type=float, default=0.5)

@@ -260,6 +260,21 @@ def write(out: Path, docs: Path) -> Path:
               "on the patterns whose greedy single-agent policies collide.", ""]
     lines += pursuit_evidence(results) + [""]
 
+    cap_dir = out.parent / "thesis_cap10000"
+    capped = load_results(cap_dir) if cap_dir.exists() else {}
+    if capped:
+        lines += ["## Check of the pursuit-cap deviation: deadlock cells at the full 10,000 cap", "",
+                  "Produced by `python -m deepcq.reproduce trials=3 games=pursuit5,pursuit6,pursuit7 methods=gcq,gpcq "
+                  "pursuit_max_steps=10000 out=outputs/thesis_cap10000` (3 trials each, as time allowed), beside the "
+                  "same cells of the main run (50 trials, cap 1,000).", "",
+                  "| method | game | cap 10,000: finished share | steps | trials | cap 1,000: finished share | steps |",
+                  "|---|---|---|---|---|---|---|"]
+        for (m, g), c in sorted(capped.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+            main_cell = results.get((m, g))
+            tail = (f"{main_cell['finished_share']:.2f} | {main_cell['steps_mean']:.4g}" if main_cell else "– | –")
+            lines.append(f"| {m} | {g} | {c['finished_share']:.2f} | {c['steps_mean']:.4g} | {c['trials_done']} | {tail} |")
+        lines += [""]
+
     lines += ["## Figures", ""]
     for g in MAZES + THESIS_PURSUIT + EXTRA_PURSUIT:
         curves = {m: np.array(results[(m, g)]["curve"]) for m in ALL if (m, g) in results}

@@ -45,19 +45,58 @@ def test_copy_property_and_other_pairs_unchanged(short):
     L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST), pre=pre)
     L.open_pair(0, 3, 7)
     assert torch.allclose(L.q_aug(0, 3, 7), _q_k(L, 0, 3), atol=1e-5)
-    assert np.allclose(L.aug_q[L.aug_index[0, 3, 7]], _q_k(L, 0, 3).numpy(), atol=1e-5)  # the acting cache
+    assert np.allclose(L.aug_q[L.aug_row(0, 3, 7)], _q_k(L, 0, 3).numpy(), atol=1e-5)  # the acting cache
     L.train(60)  # trains B_k, the offsets and (wU) Q_k
     assert L.train_steps > 0
     before = {(k, sk, sl): L.q_aug(k, sk, sl).clone() for k, sk, sl, *_ in L.aug_meta[: L.aug_used[0]]}
     assert not torch.allclose(before[(0, 3, 7)], _q_k(L, 0, 3), atol=1e-3)  # it has been trained away
     for k, sk, sl in ((0, 5, 11), (1, 2, 9), (0, 3, 8)):
-        if L.aug_index[k, sk, sl] < 0:
+        if L.aug_row(k, sk, sl) < 0:
             L.open_pair(k, sk, sl)
             assert torch.allclose(L.q_aug(k, sk, sl), _q_k(L, k, sk), atol=1e-5)
-            assert np.allclose(L.aug_q[L.aug_index[k, sk, sl]], _q_k(L, k, sk).numpy(), atol=1e-5)
+            assert np.allclose(L.aug_q[L.aug_row(k, sk, sl)], _q_k(L, k, sk).numpy(), atol=1e-5)
     # opening a pair changes no other pair (tolerance 1e-6: it only writes the new pair's offset row)
     for key, value in before.items():
         assert torch.allclose(L.q_aug(*key), value, atol=1e-6)
+
+
+def test_pair_tables_grow_by_rows_without_changing_results(short, monkeypatch):
+    """Per-pair tables start small and double (rows allocated on opening, not n * S * S): a learner
+    whose tables grow from 2 rows gives exactly the results of one that never grows."""
+    from deepcq.neural import learner as neural_learner
+
+    game, params, pre = short
+    runs = []
+    for rows in (2, 1024):
+        monkeypatch.setattr(neural_learner, "PAIR_ROWS", rows)
+        L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST), pre=pre)
+        assert L.offsets.weight.shape[0] == rows and L.aug_q.shape[0] == rows
+        opened = [(0, 3, 7), (1, 2, 9), (0, 5, 11), (1, 4, 4), (0, 3, 8)]
+        for batch in (opened[:2], opened[2:]):  # train offsets (SparseAdam state), then grow past them
+            before = {p: L.q_aug(*p).clone() for p in opened if L.aug_row(*p) >= 0}
+            for k, sk, sl in batch:
+                L.open_pair(k, sk, sl)
+                assert L.aug_row(k, sk, sl) == opened.index((k, sk, sl))
+                assert torch.allclose(L.q_aug(k, sk, sl), _q_k(L, k, sk), atol=1e-5)
+            for key, value in before.items():
+                assert torch.equal(L.q_aug(*key), value)
+            # agent, s, sl, a, r, s2, sl2, terminal
+            L.replay_aug.extend(np.array([[k, sk, sl, i % 4, -1.0, sk, sl, 0] for i in range(40)
+                                          for k, sk, sl in batch], np.float64))
+            L.replay_aug.flush()
+            for _ in range(3):
+                assert L.train_step()
+        L.train(20)
+        assert L.aug_q.shape[0] >= L.aug_used[0] and L.offsets.weight.shape[0] == L.aug_q.shape[0]
+        runs.append((L.tables(), L.sparse_opt.state))
+    (small, st_small), (big, st_big) = runs
+    assert small["aug_offsets"].shape[0] >= len(opened)
+    leaves = torch.utils._pytree.tree_leaves
+    for a, b in zip(leaves(small), leaves(big)):
+        assert torch.equal(a, b)
+    (s1,), (s2,) = st_small.values(), st_big.values()
+    used = small["aug_offsets"].shape[0]
+    assert torch.equal(s1["exp_avg"][:used], s2["exp_avg"][:used])
 
 
 def test_pessimistic_target_uses_augmented_network_exactly_when_it_should(short):
@@ -67,9 +106,9 @@ def test_pessimistic_target_uses_augmented_network_exactly_when_it_should(short)
         L.open_pair(0, 4, 9)
         L.open_pair(0, 6, 9)
         with torch.no_grad():  # make Q_aug(6, 9) distinguishable from Q_k(6)
-            L.offsets.weight[L.aug_index[0, 6, 9]] -= 5.0
-            L.off_target[L.aug_index[0, 6, 9]] -= 5.0
-            L.aug_tgt_tab[L.aug_index[0, 6, 9]] -= 5.0
+            L.offsets.weight[L.aug_row(0, 6, 9)] -= 5.0
+            L.off_target[L.aug_row(0, 6, 9)] -= 5.0
+            L.aug_tgt_tab[L.aug_row(0, 6, 9)] -= 5.0
         # agent, s, sl, a, r, s2, sl2, terminal
         b = torch.tensor([[0, 4, 9, 1, -1.0, 6, 9, 0],   # next pair augmented
                           [0, 4, 9, 1, -1.0, 6, 10, 0],  # next pair not augmented
@@ -157,3 +196,18 @@ def test_yaml_lists_every_field_with_its_default():
     assert set(cfg) == set(defaults)
     built = MLPConfig(**cfg)
     assert built == MLPConfig()
+
+
+def test_onehot_features_without_a_states_squared_matrix():
+    from deepcq.neural.nets import OneHot, features
+
+    game = maze_game("tunnel_to_goal")
+    own, other = features(game, "onehot")
+    S, n = game.n_states, game.n_agents
+    assert isinstance(own, OneHot) and own.shape == (n, S, S) and other.shape == (S, S)
+    idx = torch.tensor([0, 3, S - 1, 3])
+    eye = torch.eye(S)
+    assert torch.equal(own[1][idx], eye[idx]) and torch.equal(other[idx], eye[idx])
+    assert own[0][idx].dtype == torch.float32
+    with pytest.raises(IndexError):
+        own[n]

@@ -15,8 +15,9 @@ from numba import njit
 
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step, local_state
+from deepcq.tabular import sparse
 
-FINISHED, NEED_W2_ROWS, SEGMENT, NEED_VALUES = 0, 2, 3, 4
+FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS, SEGMENT, NEED_VALUES = 0, 1, 2, 3, 4
 EP_INDEX, EP_T, EP_RUNNING, EP_TARGET, EP_COLLISIONS, EP_HAS_PREV, EP_SEG = range(7)
 EP_SIZE = 7
 BY_COLLISION, BY_WAITING, BY_DEADLOCK = 1, 2, 3
@@ -76,12 +77,30 @@ def start_episode(nbr, starts, target, random_placement, pos, active):
 
 
 @njit(cache=True)
-def _open(k, sk, sl, q, aug_index, aug_q, aug_meta, aug_used, aug_state_n, cause, episode):
-    """Open pair ``(s_k, s_l)``: its cached values are a copy of ``Q_k(s_k)``; the learner sets the
-    network's per-pair offset so that the network outputs exactly these values."""
+def aug_key(k, sk, sl, n_states):
+    return (k * n_states + sk) * n_states + sl
+
+
+@njit(cache=True)
+def aug_row(aug_keys, aug_rows, k, sk, sl, n_states):
+    """Row of the open pair ``(s_k, s_l)`` of agent ``k``, or -1."""
+    return sparse.lookup(aug_keys, aug_rows, aug_key(k, sk, sl, n_states))
+
+
+@njit(cache=True)
+def aug_rows_of(aug_keys, aug_rows, k, sk, sl, n_states, out):
+    """``out[i]`` = row of pair ``(sk[i], sl[i])`` of agent ``k``, or -1 (batched lookups for training)."""
+    for i in range(sk.shape[0]):
+        out[i] = sparse.lookup(aug_keys, aug_rows, aug_key(k, sk[i], sl[i], n_states))
+
+
+@njit(cache=True)
+def _open(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, episode):
+    """Open pair ``(s_k, s_l)`` in the next row: its cached values are a copy of ``Q_k(s_k)``; the
+    learner sets the network's per-pair offset row so that the network outputs exactly these values."""
     row = aug_used[0]
     aug_used[0] += 1
-    aug_index[k, sk, sl] = row
+    sparse.insert(aug_keys, aug_rows, aug_key(k, sk, sl, q.shape[1]), row)
     for a in range(q.shape[2]):
         aug_q[row, a] = q[k, sk, a]
     aug_meta[row, 0] = k
@@ -98,8 +117,8 @@ def cq_segment(
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
     epsilon, t_crit, end_episode, step_budget,
     q, er, er_n, w1_buf, w1_n,
-    aug_index, aug_q, aug_meta, aug_used, aug_state_n,
-    w2_index, w2_buf, w2_n, w2_used,
+    aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+    w2_keys, w2_rows, w2_buf, w2_n, w2_used,
     ep, pos, active, prev_s, ret,
     tr_aug, n_tr_aug, tr_own, n_tr_own,
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
@@ -108,6 +127,7 @@ def cq_segment(
     step 6 (the update) is recorded as transitions: one per match into ``tr_aug``, and with wU one
     into ``tr_own`` when there was no match."""
     n = pos.shape[0]
+    n_states = q.shape[1]
     n_actions = q.shape[2]
     s = np.empty(n, dtype=np.int64)
     s_new = np.empty(n, dtype=np.int64)
@@ -123,7 +143,10 @@ def cq_segment(
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
-        if w2_used[0] + n * n > w2_buf.shape[0]:
+        # the most rows one step can open: a stage-2 window and a pair per (k, l), plus BD
+        if aug_used[0] + n * n + n > aug_q.shape[0] or 2 * (aug_used[0] + n * n + n) > aug_keys.shape[0]:
+            return NEED_AUG_ROWS
+        if w2_used[0] + n * n > w2_buf.shape[0] or 2 * (w2_used[0] + n * n) > w2_keys.shape[0]:
             return NEED_W2_ROWS
         if ep[EP_RUNNING] == 0:
             ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
@@ -153,7 +176,7 @@ def cq_segment(
                             dup = True
                     if dup:
                         continue
-                    row = aug_index[k, s[k], s[l]]
+                    row = aug_row(aug_keys, aug_rows, k, s[k], s[l], n_states)
                     if row >= 0:
                         match_agent[k, n_match[k]] = l
                         match_row[k, n_match[k]] = row
@@ -198,33 +221,34 @@ def cq_segment(
                             dup = True
                     if dup:
                         continue
-                    row2 = w2_index[k, sk, a, s[l]]
+                    key2 = ((k * n_states + sk) * n_actions + a) * n_states + s[l]
+                    row2 = sparse.lookup(w2_keys, w2_rows, key2)
                     if row2 < 0:
                         row2 = w2_used[0]
                         w2_used[0] += 1
-                        w2_index[k, sk, a, s[l]] = row2
+                        sparse.insert(w2_keys, w2_rows, key2, row2)
                     full2 = push(w2_buf, w2_n, row2, r)
-                    if full2 and aug_index[k, sk, s[l]] < 0:
+                    if full2 and aug_row(aug_keys, aug_rows, k, sk, s[l], n_states) < 0:
                         if significant(w2_buf[row2], er[k, sk, a], t_crit):
                             mean = 0.0
                             for i in range(w2_buf.shape[1]):
                                 mean += w2_buf[row2, i]
                             cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
-                            _open(k, sk, s[l], q, aug_index, aug_q, aug_meta, aug_used, aug_state_n, cause,
+                            _open(k, sk, s[l], q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause,
                                   ep[EP_INDEX])
             elif sw_break_deadlock and was_greedy[k] and ep[EP_HAS_PREV] == 1 and not terminal and s_new[k] == prev_s[k]:
                 for l in range(n):
                     if l == k:
                         continue
                     sl = s_new[l]
-                    if aug_index[k, s_new[k], sl] < 0:
+                    if aug_row(aug_keys, aug_rows, k, s_new[k], sl, n_states) < 0:
                         continue
                     before = False
                     for j in range(n):
                         if j != k and prev_s[j] == sl:
                             before = True
-                    if before and aug_index[k, sk, sl] < 0:
-                        _open(k, sk, sl, q, aug_index, aug_q, aug_meta, aug_used, aug_state_n, BY_DEADLOCK,
+                    if before and aug_row(aug_keys, aug_rows, k, sk, sl, n_states) < 0:
+                        _open(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, BY_DEADLOCK,
                               ep[EP_INDEX])
             # 6: the update, as transitions for the replay
             if n_match[k] > 0:

@@ -24,9 +24,12 @@ from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import aug_from, features, make_mlp
 from deepcq.params import Params
+from deepcq.tabular import sparse
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
 
 CACHE_LIMIT_BYTES = 2 * 2**30
+STATE_BLOCK = 1024  # states per forward pass when a network is evaluated at every local state
+PAIR_ROWS = 1024  # initial rows of the per-pair tables (offsets, caches, stage-2 windows); doubled when full
 
 
 def setup_torch(cfg: MLPConfig, seed: int) -> torch.device:
@@ -289,6 +292,11 @@ class NeuralCQ:
     with ``B_k`` built from ``Q_k`` (:func:`deepcq.neural.nets.aug_from`) and ``o`` a per-pair offset
     set, when the pair opens, to ``Q_k(s_k) - B_k(s_k, s_l)``: the new pair starts exactly as a copy
     of ``Q_k(s_k)`` however much ``B_k`` has been trained, and opening it changes no other pair.
+
+    Every per-pair table (offsets and their target copy and optimiser state, the value caches, the
+    stage-2 windows) is indexed by the pair's row, allocated when the pair opens behind a hash map
+    (:mod:`deepcq.tabular.sparse`) and doubled when full: memory grows with the pairs opened, not
+    with the square of the number of states.
     """
 
     def __init__(self, game: Game, method: Method, params: Params, cfg: MLPConfig, pre: Prelearned,
@@ -302,10 +310,9 @@ class NeuralCQ:
         f_own, f_other = self.own.shape[2], self.other.shape[1]
         self.q_nets = nn.ModuleList(q_nets)
         self.aug_nets = nn.ModuleList([aug_from(q, f_own, f_other, cfg, device) for q in q_nets])
-        cap = n * S * S
-        self.offsets = nn.Embedding(cap, 4, sparse=True, device=device)
-        with torch.no_grad():
-            self.offsets.weight.zero_()
+        cap = PAIR_ROWS
+        # zeros given directly: no random initialisation drawn (the torch generator does not depend on cap)
+        self.offsets = nn.Embedding(cap, 4, sparse=True, _weight=torch.zeros((cap, 4), device=device))
         self.offsets.weight.requires_grad_(cfg.aug_offset == "learned")
         wu = method.update_unaugmented
         self.q_targets = copy.deepcopy(self.q_nets) if wu else self.q_nets  # Q_k only changes with wU
@@ -326,22 +333,21 @@ class NeuralCQ:
         self.sync = TargetSync(cfg, online + [self.offsets.weight.data], target + [self.off_target])
         self.replay_aug = Replay(cfg, device)
         self.replay_own = Replay(cfg, device)
-        # discrete state, as the tabular CQState (dense maps: the games are small)
+        # discrete state, as the tabular CQState (per-pair rows allocated on first use behind hash maps)
         self.q = np.zeros((n, S, 4), np.float32)
         self.er = np.ascontiguousarray(pre.er, dtype=np.float64)
         self.er_n = np.ascontiguousarray(pre.er_n, dtype=np.int64)
         W = params.window
         self.w1_buf = np.zeros((n, S * 4, W))
         self.w1_n = np.zeros((n, S * 4), np.int64)
-        self.aug_index = np.full((n, S, S), -1, np.int64)
-        self.aug_index_t = torch.from_numpy(self.aug_index)  # shares memory
+        self.aug_keys, self.aug_rows = sparse.new_map(2 * cap)
         self.aug_q = np.zeros((cap, 4), np.float32)
         self.aug_meta = np.zeros((cap, 5), np.int64)
         self.aug_used = np.zeros(1, np.int64)
         self.aug_state_n = np.zeros((n, S), np.int64)
-        self.w2_index = np.full((n, S, 4, S), -1, np.int64)
-        self.w2_buf = np.zeros((1024, W))
-        self.w2_n = np.zeros(1024, np.int64)
+        self.w2_keys, self.w2_rows = sparse.new_map(2 * PAIR_ROWS)
+        self.w2_buf = np.zeros((PAIR_ROWS, W))
+        self.w2_n = np.zeros(PAIR_ROWS, np.int64)
         self.w2_used = np.zeros(1, np.int64)
         self.ep = np.zeros(kernels.EP_SIZE, np.int64)
         self.pos = np.zeros(n, np.int64)
@@ -365,10 +371,54 @@ class NeuralCQ:
         self.aug_tgt_tab = torch.zeros((cap, 4), device=device)
 
     @torch.no_grad()
+    def grow_pairs(self) -> None:
+        """Double the rows of every per-pair table (and the key map); rows keep their numbers."""
+        self.aug_q = sparse.grow_rows(self.aug_q)
+        self.aug_meta = sparse.grow_rows(self.aug_meta)
+        while 2 * self.aug_q.shape[0] > self.aug_keys.shape[0]:
+            self.aug_keys, self.aug_rows = sparse.grown(self.aug_keys, self.aug_rows)
+        cap = self.aug_q.shape[0]
+        pad = lambda x: torch.cat([x, torch.zeros_like(x)])
+        w = self.offsets.weight
+        w.grad = None
+        w.data = pad(w.data)  # same Parameter object: the optimiser keeps it
+        self.offsets.num_embeddings = cap
+        if self.sparse_opt is not None:
+            for st in self.sparse_opt.state.values():
+                for name in ("exp_avg", "exp_avg_sq"):
+                    if name in st:
+                        st[name] = pad(st[name])
+        self.off_target = pad(self.off_target)
+        self.aug_tgt_tab = pad(self.aug_tgt_tab)
+        self.sync.online[-1], self.sync.target[-1] = w.data, self.off_target
+
+    def grow_w2(self) -> None:
+        self.w2_buf = sparse.grow_rows(self.w2_buf)
+        self.w2_n = sparse.grow_rows(self.w2_n)
+        while 2 * self.w2_buf.shape[0] > self.w2_keys.shape[0]:
+            self.w2_keys, self.w2_rows = sparse.grown(self.w2_keys, self.w2_rows)
+
+    def aug_row(self, k: int, s_k: int, s_l: int) -> int:
+        """Row of the open pair ``(s_k, s_l)`` of agent ``k``, or -1."""
+        return int(kernels.aug_row(self.aug_keys, self.aug_rows, k, s_k, s_l, self.S))
+
+    def rows_of(self, k: int, sk: torch.Tensor, sl: torch.Tensor) -> torch.Tensor:
+        """Rows of agent ``k``'s pairs ``(sk[i], sl[i])`` (-1 where not open), on the learner's device."""
+        out = np.empty(len(sk), np.int64)
+        kernels.aug_rows_of(self.aug_keys, self.aug_rows, k, sk.cpu().numpy().astype(np.int64),
+                            sl.cpu().numpy().astype(np.int64), self.S, out)
+        return torch.from_numpy(out).to(self.device)
+
+    def at_all_states(self, net: nn.Module, k: int) -> torch.Tensor:
+        """``net`` (agent k's ``Q_k`` or its target) at every local state, in blocks of ``STATE_BLOCK``
+        states (one-hot inputs of all states at once would be an ``S x S`` matrix)."""
+        return torch.cat([net(self.own[k][torch.arange(i, min(i + STATE_BLOCK, self.S), device=self.device)])
+                          for i in range(0, self.S, STATE_BLOCK)])
+
+    @torch.no_grad()
     def tabulate_targets(self) -> None:
-        idx = torch.arange(self.S, device=self.device)
         for k in range(self.n):
-            self.q_tgt_tab[k] = self.q_targets[k](self.own[k][idx])
+            self.q_tgt_tab[k] = self.at_all_states(self.q_targets[k], k)
             sk, sl, rows = self.pairs[k]
             if len(rows):
                 r = torch.as_tensor(rows, device=self.device)
@@ -384,9 +434,8 @@ class NeuralCQ:
 
     @torch.no_grad()
     def refresh_q(self) -> None:
-        idx = torch.arange(self.S, device=self.device)
         for k in range(self.n):
-            self.q[k] = self.q_nets[k](self.own[k][idx]).cpu().numpy()
+            self.q[k] = self.at_all_states(self.q_nets[k], k).cpu().numpy()
 
     @torch.no_grad()
     def refresh_aug(self) -> None:
@@ -421,15 +470,17 @@ class NeuralCQ:
 
     def open_pair(self, k: int, s_k: int, s_l: int) -> None:
         """Open ``(s_k, s_l)`` of agent ``k`` by hand, as the detector would (for tests and tools)."""
-        if self.aug_index[k, s_k, s_l] < 0:
-            kernels._open(k, s_k, s_l, self.q, self.aug_index, self.aug_q, self.aug_meta, self.aug_used,
+        if self.aug_row(k, s_k, s_l) < 0:
+            if self.aug_used[0] + 1 > self.aug_q.shape[0] or 2 * (self.aug_used[0] + 1) > self.aug_keys.shape[0]:
+                self.grow_pairs()
+            kernels._open(k, s_k, s_l, self.q, self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used,
                           self.aug_state_n, 0, -1)
             self.sync_opened()
 
     @torch.no_grad()
     def q_aug(self, k: int, s_k: int, s_l: int) -> torch.Tensor | None:
         """The network's ``Q_aug_k(s_k, s_l, .)``, or None when the pair is not augmented."""
-        row = int(self.aug_index[k, s_k, s_l])
+        row = self.aug_row(k, s_k, s_l)
         if row < 0:
             return None
         t = lambda v: torch.tensor([v], device=self.device)
@@ -442,7 +493,7 @@ class NeuralCQ:
         the mask of those bootstrapped from ``Q_aug`` (P on, next pair augmented, not terminal)."""
         _, _, _, _, r, s2, sl2, term = b.unbind(1)
         s2, sl2 = s2.long(), sl2.long()
-        nxt_rows = self.aug_index_t.to(self.device)[k, s2, sl2]
+        nxt_rows = self.rows_of(k, s2, sl2)
         hard = self.sync.hard
         if hard:
             own_next = self.q_tgt_tab[k, s2].max(dim=1).values
@@ -472,7 +523,7 @@ class NeuralCQ:
                     continue
                 y, _ = self.aug_targets(k, bk)
                 sk, sl, a = bk[:, 1].long(), bk[:, 2].long(), bk[:, 3].long()
-                rows = self.aug_index_t.to(self.device)[k, sk, sl]
+                rows = self.rows_of(k, sk, sl)
                 pred = self.aug_values(k, sk, sl, rows).gather(1, a[:, None])[:, 0]
                 loss = loss + _loss(cfg, pred, y)
         if self.method.update_unaugmented and len(self.replay_own) >= max(cfg.warmup, cfg.batch_size):
@@ -525,14 +576,16 @@ class NeuralCQ:
                     *game_args, method.greedy, method.pessimistic, method.break_deadlock,
                     method.update_unaugmented, params.epsilon, self.t_crit, episodes, cfg.train_every,
                     self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
-                    self.aug_index, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n,
-                    self.w2_index, self.w2_buf, self.w2_n, self.w2_used,
+                    self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n,
+                    self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,
                     self.ep, self.pos, self.active, self.prev_s, self.ret,
                     self.tr_aug, self.n_tr_aug, self.tr_own, self.n_tr_own, *out)
-                if status != kernels.NEED_W2_ROWS:
+                if status == kernels.NEED_AUG_ROWS:
+                    self.grow_pairs()
+                elif status == kernels.NEED_W2_ROWS:
+                    self.grow_w2()
+                else:
                     break
-                self.w2_buf = np.concatenate([self.w2_buf, np.zeros_like(self.w2_buf)])
-                self.w2_n = np.concatenate([self.w2_n, np.zeros_like(self.w2_n)])
             self.sync_opened()
             self.replay_aug.extend(self.tr_aug[: self.n_tr_aug[0]])
             self.replay_own.extend(self.tr_own[: self.n_tr_own[0]])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import operator
+
 import torch
 from torch import nn
 from torchrl.modules import MLP
@@ -11,18 +13,35 @@ from deepcq.envs.game import Game
 _ACT = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
+class OneHot:
+    """One-hot features built on indexing: ``OneHot(S)[idx] == torch.eye(S)[idx]`` without the
+    ``S x S`` matrix (memory linear in the states).  With ``n_agents``, ``[k]`` gives agent k's table,
+    shaped like ``eye.expand(n, S, S)``."""
+
+    def __init__(self, n_states: int, device="cpu", n_agents: int | None = None):
+        self.n_states, self.device, self.n_agents = n_states, torch.device(device), n_agents
+        self.shape = (n_states, n_states) if n_agents is None else (n_agents, n_states, n_states)
+
+    def __getitem__(self, idx):
+        if self.n_agents is not None:
+            if not -self.n_agents <= operator.index(idx) < self.n_agents:
+                raise IndexError(f"agent index {idx!r} out of range for {self.n_agents} agents")
+            return OneHot(self.n_states, self.device)
+        idx = torch.as_tensor(idx, device=self.device)
+        return nn.functional.one_hot(idx.long(), self.n_states).to(torch.float32)
+
+
 def features(game: Game, kind: str, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
     """``own [n_agents, n_states, F]``: agent k's features of its own local state; ``other [n_states, F2]``:
     features of another agent's local state (the ``s_l`` of a pair, whoever's it is).
 
-    onehot: the local state index.  coords (mazes): normalised row/col of the agent's cell and of its
+    onehot: the local state index (:class:`OneHot`: rows made on indexing, no ``S x S`` matrix).  coords (mazes): normalised row/col of the agent's cell and of its
     goal (own) or of the cell (other).  coords (pursuit): the local state *is* the offset to the target,
     so both are the normalised offset (row, col) in [-1, 1]; absolute positions are not in the state.
     """
     n, S = game.n_agents, game.n_states
     if kind == "onehot":
-        eye = torch.eye(S, dtype=torch.float32)
-        return eye.expand(n, S, S).clone().to(device), eye.to(device)
+        return OneHot(S, device, n), OneHot(S, device)
     h, w = max(game.height - 1, 1), max(game.width - 1, 1)
     if game.kind == "maze":
         rc = torch.as_tensor(game.cell_rc, dtype=torch.float32) / torch.tensor([h, w], dtype=torch.float32)

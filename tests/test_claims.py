@@ -24,7 +24,8 @@ CACHE = ROOT / ".cache" / "prelearn"
 @functools.lru_cache(maxsize=None)
 def _summary(method: str, game: str, trials: int, extra: tuple[str, ...], tmp: str) -> dict:
     cfg = cell_config(method, game, trials, list(extra))
-    return run(cfg, Path(tmp) / game / method, log=lambda *_: None)
+    budget = "-".join(x.replace("=", "") for x in extra) or "default"
+    return run(cfg, Path(tmp) / game / f"{method}-{trials}-{budget}", log=lambda *_: None)
 
 
 def reduced_results(claim_key: str, tmp_path_factory, trials: int, *extra: str) -> dict:

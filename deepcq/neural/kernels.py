@@ -13,72 +13,24 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from deepcq import numba_cache
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step, local_state
 from deepcq.tabular import sparse
+from deepcq.tabular.kernels import BY_COLLISION, BY_DEADLOCK, BY_WAITING, greedy, rand_int, seed_rng, start_episode
+from deepcq.tabular.kernels import _aug_key as aug_key
+
+__all__ = ["seed_rng"]  # re-exported for the learner
+
+_previous_cache = numba_cache.key_on(__name__, "deepcq.detector", "deepcq.envs.dynamics", "deepcq.tabular.sparse",
+                                     "deepcq.tabular.kernels")
 
 FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS, SEGMENT, NEED_VALUES = 0, 1, 2, 3, 4
 EP_INDEX, EP_T, EP_RUNNING, EP_TARGET, EP_COLLISIONS, EP_HAS_PREV, EP_SEG = range(7)
 EP_SIZE = 7
-BY_COLLISION, BY_WAITING, BY_DEADLOCK = 1, 2, 3
 # columns of the transition records
 AUG_COLS = ("agent", "s", "sl", "a", "r", "s2", "sl2", "terminal")
 OWN_COLS = ("agent", "s", "a", "r", "s2", "terminal")
-
-
-@njit(cache=True)
-def seed_rng(seed):
-    np.random.seed(seed)
-
-
-@njit(cache=True)
-def greedy(q):
-    """Lowest action index among the maxima (numpy argmax semantics)."""
-    best = 0
-    for a in range(1, q.shape[0]):
-        if q[a] > q[best]:
-            best = a
-    return best
-
-
-@njit(cache=True)
-def rand_int(n):
-    return min(int(np.random.random() * n), n - 1)
-
-
-@njit(cache=True)
-def place_random(n_cells, pos):
-    """Agents and target on distinct random cells; returns the target cell (as the tabular loops)."""
-    n = pos.shape[0]
-    k = 0
-    while k <= n:
-        c = rand_int(n_cells)
-        clash = False
-        for j in range(k):
-            if pos[j] == c:
-                clash = True
-        if k < n and not clash:
-            pos[k] = c
-            k += 1
-        elif k == n and not clash:
-            return c
-    return -1
-
-
-@njit(cache=True)
-def start_episode(nbr, starts, target, random_placement, pos, active):
-    for i in range(pos.shape[0]):
-        active[i] = True
-    if random_placement:
-        return place_random(nbr.shape[0], pos)
-    for i in range(pos.shape[0]):
-        pos[i] = starts[i]
-    return target
-
-
-@njit(cache=True)
-def aug_key(k, sk, sl, n_states):
-    return (k * n_states + sk) * n_states + sl
 
 
 @njit(cache=True)
@@ -416,3 +368,6 @@ def base_segment(
             ep[EP_RUNNING] = 0
             ep[EP_INDEX] += 1
     return FINISHED
+
+
+numba_cache.restore(_previous_cache)

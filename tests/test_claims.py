@@ -74,8 +74,8 @@ def test_claim_checks_can_fail():
 
 #: Claims that do not hold on the full protocol, with the reason investigated (docs/results.md).
 DOES_NOT_HOLD: dict[str, str] = {
-    "pursuit_5_7_deadlock": "holds on pattern 5 only; on 6-7 part of the episodes finish under the reproduce's "
-                            "1,000-step pursuit cap (a protocol deviation), see docs/results.md",
+    "pursuit_5_7_deadlock": "holds on pattern 5 only; on 6-7 part of the episodes finish (partly the reproduce's "
+                            "1,000-step pursuit cap, partly trials that escape), see docs/results.md",
     "independent_highest": "holds on TunnelToGoal; on CIT the thesis's own Table 4.4 has GCQ and JSAQ above "
                            "independent learners too (a difference in the thesis), see docs/results.md",
 }

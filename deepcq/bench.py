@@ -336,7 +336,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if cpu is not None:
         print(f"pinned to CPU {cpu}")
     ok, msgs = target_check(records)
-    checked = [e for e in TARGET_ENVS if e in games] and [m for m in methods if m in CQ_FAMILY]
+    checked = "tabular" in opts.backends and [e for e in TARGET_ENVS if e in games] and [m for m in methods if m in CQ_FAMILY]
     if checked:
         print(f"target >= {TARGET_PER_S:,} agent-steps/s (multi, CQ family, {'/'.join(TARGET_ENVS)}): "
               f"{'met' if ok else 'NOT met'}")

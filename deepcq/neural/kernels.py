@@ -17,10 +17,10 @@ from deepcq import numba_cache
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step, local_state
 from deepcq.tabular import sparse
-from deepcq.tabular.kernels import BY_COLLISION, BY_DEADLOCK, BY_WAITING, greedy, rand_int, seed_rng, start_episode
+from deepcq.tabular.kernels import _augment, choose_action, detect, greedy, rand_int, seed_rng, start_episode
 from deepcq.tabular.kernels import _aug_key as aug_key
 
-__all__ = ["seed_rng"]  # re-exported for the learner
+__all__ = ["seed_rng", "_augment"]  # re-exported for the learner
 
 _previous_cache = numba_cache.key_on(__name__, "deepcq.detector", "deepcq.envs.dynamics", "deepcq.tabular.sparse",
                                      "deepcq.tabular.kernels")
@@ -44,23 +44,6 @@ def aug_rows_of(aug_keys, aug_rows, k, sk, sl, n_states, out):
     """``out[i]`` = row of pair ``(sk[i], sl[i])`` of agent ``k``, or -1 (batched lookups for training)."""
     for i in range(sk.shape[0]):
         out[i] = sparse.lookup(aug_keys, aug_rows, aug_key(k, sk[i], sl[i], n_states))
-
-
-@njit(cache=True)
-def _open(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, episode):
-    """Open pair ``(s_k, s_l)`` in the next row: its cached values are a copy of ``Q_k(s_k)``; the
-    learner sets the network's per-pair offset row so that the network outputs exactly these values."""
-    row = aug_used[0]
-    aug_used[0] += 1
-    sparse.insert(aug_keys, aug_rows, aug_key(k, sk, sl, q.shape[1]), row)
-    for a in range(q.shape[2]):
-        aug_q[row, a] = q[k, sk, a]
-    aug_meta[row, 0] = k
-    aug_meta[row, 1] = sk
-    aug_meta[row, 2] = sl
-    aug_meta[row, 3] = cause
-    aug_meta[row, 4] = episode
-    aug_state_n[k, sk] += 1
 
 
 @njit(cache=True)
@@ -118,34 +101,8 @@ def cq_segment(
             if not active[k]:
                 actions[k] = 0
                 continue
-            if aug_state_n[k, s[k]] > 0:
-                for l in range(n):
-                    if l == k:
-                        continue
-                    dup = False
-                    for m in range(n_match[k]):
-                        if s[match_agent[k, m]] == s[l]:
-                            dup = True
-                    if dup:
-                        continue
-                    row = aug_row(aug_keys, aug_rows, k, s[k], s[l], n_states)
-                    if row >= 0:
-                        match_agent[k, n_match[k]] = l
-                        match_row[k, n_match[k]] = row
-                        n_match[k] += 1
-            was_greedy[k] = False
-            if n_match[k] == 0:
-                if sw_greedy or np.random.random() >= epsilon:
-                    actions[k] = greedy(q[k, s[k]])
-                    was_greedy[k] = True
-                else:
-                    actions[k] = rand_int(n_actions)
-            else:
-                if np.random.random() < epsilon:
-                    actions[k] = rand_int(n_actions)
-                else:
-                    pick = rand_int(n_match[k])
-                    actions[k] = greedy(aug_q[match_row[k, pick]])
+            choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
+                          n_match, match_agent, match_row)
         done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
         ep[EP_T] += 1
         ep[EP_SEG] += 1
@@ -160,48 +117,9 @@ def cq_segment(
             sk, a, r = s[k], actions[k], reward[k]
             ret[k] += r
             terminal = done or not active[k]
-            row1 = sk * n_actions + a
-            full = push(w1_buf[k], w1_n[k], row1, r)
-            sig1 = full and er_n[k, sk, a] > 0 and significant(w1_buf[k, row1], er[k, sk, a], t_crit)
-            if sig1:
-                for l in range(n):
-                    if l == k:
-                        continue
-                    dup = False
-                    for j in range(l):
-                        if j != k and s[j] == s[l]:
-                            dup = True
-                    if dup:
-                        continue
-                    key2 = ((k * n_states + sk) * n_actions + a) * n_states + s[l]
-                    row2 = sparse.lookup(w2_keys, w2_rows, key2)
-                    if row2 < 0:
-                        row2 = w2_used[0]
-                        w2_used[0] += 1
-                        sparse.insert(w2_keys, w2_rows, key2, row2)
-                    full2 = push(w2_buf, w2_n, row2, r)
-                    if full2 and aug_row(aug_keys, aug_rows, k, sk, s[l], n_states) < 0:
-                        if significant(w2_buf[row2], er[k, sk, a], t_crit):
-                            mean = 0.0
-                            for i in range(w2_buf.shape[1]):
-                                mean += w2_buf[row2, i]
-                            cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
-                            _open(k, sk, s[l], q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause,
-                                  ep[EP_INDEX])
-            elif sw_break_deadlock and was_greedy[k] and ep[EP_HAS_PREV] == 1 and not terminal and s_new[k] == prev_s[k]:
-                for l in range(n):
-                    if l == k:
-                        continue
-                    sl = s_new[l]
-                    if aug_row(aug_keys, aug_rows, k, s_new[k], sl, n_states) < 0:
-                        continue
-                    before = False
-                    for j in range(n):
-                        if j != k and prev_s[j] == sl:
-                            before = True
-                    if before and aug_row(aug_keys, aug_rows, k, sk, sl, n_states) < 0:
-                        _open(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, BY_DEADLOCK,
-                              ep[EP_INDEX])
+            detect(k, a, r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
+                   ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+                   aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
             # 6: the update, as transitions for the replay
             if n_match[k] > 0:
                 for m in range(n_match[k]):

@@ -473,8 +473,8 @@ class NeuralCQ:
         if self.aug_row(k, s_k, s_l) < 0:
             if self.aug_used[0] + 1 > self.aug_q.shape[0] or 2 * (self.aug_used[0] + 1) > self.aug_keys.shape[0]:
                 self.grow_pairs()
-            kernels._open(k, s_k, s_l, self.q, self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used,
-                          self.aug_state_n, 0, -1)
+            kernels._augment(k, s_k, s_l, self.q.shape[1], self.q, self.aug_keys, self.aug_rows, self.aug_q,
+                             self.aug_meta, self.aug_used, self.aug_state_n, 0, -1)
             self.sync_opened()
 
     @torch.no_grad()

@@ -141,6 +141,91 @@ def _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_us
 
 
 @njit(cache=True)
+def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
+                  n_match, match_agent, match_row):
+    """BEHAVIOUR.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
+    n, n_states, n_actions = s.shape[0], q.shape[1], q.shape[2]
+    n_match[k] = 0
+    if aug_state_n[k, s[k]] > 0:
+        for l in range(n):
+            if l == k:
+                continue
+            dup = False
+            for m in range(n_match[k]):
+                if s[match_agent[k, m]] == s[l]:
+                    dup = True
+            if dup:
+                continue
+            row = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s[k], s[l], n_states))
+            if row >= 0:
+                match_agent[k, n_match[k]] = l
+                match_row[k, n_match[k]] = row
+                n_match[k] += 1
+    was_greedy[k] = False
+    if n_match[k] == 0:
+        if sw_greedy or np.random.random() >= epsilon:
+            actions[k] = greedy(q[k, s[k]])
+            was_greedy[k] = True
+        else:
+            actions[k] = rand_int(n_actions)
+    elif np.random.random() < epsilon:
+        actions[k] = rand_int(n_actions)
+    else:
+        actions[k] = greedy(aug_q[match_row[k, rand_int(n_match[k])]])
+
+
+@njit(cache=True)
+def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit, episode,
+           q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+           w2_keys, w2_rows, w2_buf, w2_n, w2_used):
+    """BEHAVIOUR.md 5 steps 3-5 for agent ``k``: the stage-1 and stage-2 tests and BD, opening pairs."""
+    n, n_states, n_actions = s.shape[0], q.shape[1], q.shape[2]
+    sk = s[k]
+    row1 = sk * n_actions + a
+    full = push(w1_buf[k], w1_n[k], row1, r)
+    if full and er_n[k, sk, a] > 0 and significant(w1_buf[k, row1], er[k, sk, a], t_crit):
+        for l in range(n):
+            if l == k:
+                continue
+            dup = False
+            for j in range(l):
+                if j != k and s[j] == s[l]:
+                    dup = True
+            if dup:
+                continue
+            key2 = ((k * n_states + sk) * n_actions + a) * n_states + s[l]
+            row2 = sparse.lookup(w2_keys, w2_rows, key2)
+            if row2 < 0:
+                row2 = w2_used[0]
+                w2_used[0] += 1
+                sparse.insert(w2_keys, w2_rows, key2, row2)
+            full2 = push(w2_buf, w2_n, row2, r)
+            if full2 and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, s[l], n_states)) < 0:
+                if significant(w2_buf[row2], er[k, sk, a], t_crit):
+                    mean = 0.0
+                    for i in range(w2_buf.shape[1]):
+                        mean += w2_buf[row2, i]
+                    cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
+                    _augment(k, sk, s[l], n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+                             cause, episode)
+    elif sw_break_deadlock and was_greedy and has_prev and not terminal and s_new[k] == prev_s[k]:
+        # a two-step oscillation between an augmented pair and this unaugmented state
+        for l in range(n):
+            if l == k:
+                continue
+            sl = s_new[l]
+            if sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], sl, n_states)) < 0:
+                continue
+            before = False
+            for j in range(n):
+                if j != k and prev_s[j] == sl:
+                    before = True
+            if before and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states)) < 0:
+                _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+                         BY_DEADLOCK, episode)
+
+
+@njit(cache=True)
 def cq_run(
     # game
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
@@ -199,34 +284,8 @@ def cq_run(
             if not active[k]:
                 actions[k] = 0
                 continue
-            if aug_state_n[k, s[k]] > 0:
-                for l in range(n):
-                    if l == k:
-                        continue
-                    dup = False
-                    for m in range(n_match[k]):
-                        if s[match_agent[k, m]] == s[l]:
-                            dup = True
-                    if dup:
-                        continue
-                    row = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s[k], s[l], n_states))
-                    if row >= 0:
-                        match_agent[k, n_match[k]] = l
-                        match_row[k, n_match[k]] = row
-                        n_match[k] += 1
-            was_greedy[k] = False
-            if n_match[k] == 0:
-                if sw_greedy or np.random.random() >= epsilon:
-                    actions[k] = greedy(q[k, s[k]])
-                    was_greedy[k] = True
-                else:
-                    actions[k] = rand_int(n_actions)
-            else:
-                if np.random.random() < epsilon:
-                    actions[k] = rand_int(n_actions)
-                else:
-                    pick = rand_int(n_match[k])
-                    actions[k] = greedy(aug_q[match_row[k, pick]])
+            choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
+                          n_match, match_agent, match_row)
         done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
                                    scratch_i, scratch_b)
         ep[EP_T] += 1
@@ -241,49 +300,9 @@ def cq_run(
             sk, a, r = s[k], actions[k], reward[k]
             ret[k] += r
             terminal = done or not active[k]
-            row1 = sk * n_actions + a
-            full = push(w1_buf[k], w1_n[k], row1, r)
-            sig1 = full and er_n[k, sk, a] > 0 and significant(w1_buf[k, row1], er[k, sk, a], t_crit)
-            if sig1:
-                for l in range(n):
-                    if l == k:
-                        continue
-                    dup = False
-                    for j in range(l):
-                        if j != k and s[j] == s[l]:
-                            dup = True
-                    if dup:
-                        continue
-                    key2 = ((k * n_states + sk) * n_actions + a) * n_states + s[l]
-                    row2 = sparse.lookup(w2_keys, w2_rows, key2)
-                    if row2 < 0:
-                        row2 = w2_used[0]
-                        w2_used[0] += 1
-                        sparse.insert(w2_keys, w2_rows, key2, row2)
-                    full2 = push(w2_buf, w2_n, row2, r)
-                    if full2 and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, s[l], n_states)) < 0:
-                        if significant(w2_buf[row2], er[k, sk, a], t_crit):
-                            mean = 0.0
-                            for i in range(w2_buf.shape[1]):
-                                mean += w2_buf[row2, i]
-                            cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
-                            _augment(k, sk, s[l], n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
-                                     aug_state_n, cause, ep[EP_INDEX])
-            elif sw_break_deadlock and was_greedy[k] and ep[EP_HAS_PREV] == 1 and not terminal and s_new[k] == prev_s[k]:
-                # a two-step oscillation between an augmented pair and this unaugmented state
-                for l in range(n):
-                    if l == k:
-                        continue
-                    sl = s_new[l]
-                    if sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], sl, n_states)) < 0:
-                        continue
-                    before = False
-                    for j in range(n):
-                        if j != k and prev_s[j] == sl:
-                            before = True
-                    if before and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states)) < 0:
-                        _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
-                                 aug_state_n, BY_DEADLOCK, ep[EP_INDEX])
+            detect(k, a, r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
+                   ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+                   aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
             # 6: update
             if n_match[k] > 0:
                 for m in range(n_match[k]):

@@ -17,7 +17,8 @@ from deepcq import numba_cache
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step, local_state
 from deepcq.tabular import sparse
-from deepcq.tabular.kernels import _augment, choose_action, detect, greedy, rand_int, seed_rng, start_episode
+from deepcq.tabular.kernels import (_augment, begin_episode, choose_action, detect, finish_episode, greedy, rand_int,
+                                    seed_rng, table_room)
 from deepcq.tabular.kernels import _aug_key as aug_key
 
 __all__ = ["seed_rng", "_augment"]  # re-exported for the learner
@@ -78,19 +79,10 @@ def cq_segment(
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
-        # the most rows one step can open: a stage-2 window and a pair per (k, l), plus BD
-        if aug_used[0] + n * n + n > aug_q.shape[0] or 2 * (aug_used[0] + n * n + n) > aug_keys.shape[0]:
-            return NEED_AUG_ROWS
-        if w2_used[0] + n * n > w2_buf.shape[0] or 2 * (w2_used[0] + n * n) > w2_keys.shape[0]:
-            return NEED_W2_ROWS
-        if ep[EP_RUNNING] == 0:
-            ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
-            ep[EP_T] = 0
-            ep[EP_COLLISIONS] = 0
-            ep[EP_HAS_PREV] = 0
-            ep[EP_RUNNING] = 1
-            for i in range(n):
-                ret[i] = 0.0
+        room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
+        if room != FINISHED:
+            return room
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret)
         tgt = ep[EP_TARGET]
         for i in range(n):
             s[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -146,19 +138,13 @@ def cq_segment(
         for i in range(n):
             prev_s[i] = s[i]
         ep[EP_HAS_PREV] = 1
-        if done or ep[EP_T] >= max_steps:
-            e = ep[EP_INDEX]
-            out_steps[e] = ep[EP_T]
-            out_truncated[e] = not done
-            out_collisions[e] = ep[EP_COLLISIONS]
+        e = finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
+        if e >= 0:
             for i in range(n):
-                out_returns[e, i] = ret[i]
                 c = 0
                 for j in range(aug_state_n.shape[1]):
                     c += aug_state_n[i, j]
                 out_aug[e, i] = c
-            ep[EP_RUNNING] = 0
-            ep[EP_INDEX] += 1
     return FINISHED
 
 
@@ -196,13 +182,7 @@ def base_segment(
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
-        if ep[EP_RUNNING] == 0:
-            ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
-            ep[EP_T] = 0
-            ep[EP_COLLISIONS] = 0
-            ep[EP_RUNNING] = 1
-            for i in range(n):
-                ret[i] = 0.0
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret)
         tgt = ep[EP_TARGET]
         for i in range(n):
             s[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -276,15 +256,7 @@ def base_segment(
                 tr[t, 3] = reward[k]
                 tr[t, 4] = s[k] if mode == 0 else j2
                 tr[t, 5] = 1.0 if (done or not active[k]) else 0.0
-        if done or ep[EP_T] >= max_steps:
-            e = ep[EP_INDEX]
-            out_steps[e] = ep[EP_T]
-            out_truncated[e] = not done
-            out_collisions[e] = ep[EP_COLLISIONS]
-            for i in range(n):
-                out_returns[e, i] = ret[i]
-            ep[EP_RUNNING] = 0
-            ep[EP_INDEX] += 1
+        finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
     return FINISHED
 
 

@@ -141,6 +141,47 @@ def _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_us
 
 
 @njit(cache=True)
+def table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys):
+    """FINISHED if one more step fits the sparse tables, else which one must grow first.
+
+    The most rows one step can open: a stage-2 window and a pair per (k, l), plus BD."""
+    if aug_used[0] + n * n + n > aug_q.shape[0] or 2 * (aug_used[0] + n * n + n) > aug_keys.shape[0]:
+        return NEED_AUG_ROWS
+    if w2_used[0] + n * n > w2_buf.shape[0] or 2 * (w2_used[0] + n * n) > w2_keys.shape[0]:
+        return NEED_W2_ROWS
+    return FINISHED
+
+
+@njit(cache=True)
+def begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret):
+    """Start a new episode in the episode state ``ep`` unless one is running."""
+    if ep[EP_RUNNING] == 0:
+        ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
+        ep[EP_T] = 0
+        ep[EP_COLLISIONS] = 0
+        ep[EP_HAS_PREV] = 0
+        ep[EP_RUNNING] = 1
+        for i in range(ret.shape[0]):
+            ret[i] = 0.0
+
+
+@njit(cache=True)
+def finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns):
+    """Record the episode if it ended (or hit the cap); returns its index, or -1 while it goes on."""
+    if not done and ep[EP_T] < max_steps:
+        return -1
+    e = ep[EP_INDEX]
+    out_steps[e] = ep[EP_T]
+    out_truncated[e] = not done
+    out_collisions[e] = ep[EP_COLLISIONS]
+    for i in range(ret.shape[0]):
+        out_returns[e, i] = ret[i]
+    ep[EP_RUNNING] = 0
+    ep[EP_INDEX] += 1
+    return e
+
+
+@njit(cache=True)
 def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                   n_match, match_agent, match_row):
     """BEHAVIOUR.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
@@ -261,19 +302,10 @@ def cq_run(
     match_agent = np.empty((n, n), dtype=np.int64)
     match_row = np.empty((n, n), dtype=np.int64)
     while ep[EP_INDEX] < end_episode:
-        # the most rows one step can open: a stage-2 window and a pair per (k, l), plus BD
-        if aug_used[0] + n * n + n > aug_q.shape[0] or 2 * (aug_used[0] + n * n + n) > aug_keys.shape[0]:
-            return NEED_AUG_ROWS
-        if w2_used[0] + n * n > w2_buf.shape[0] or 2 * (w2_used[0] + n * n) > w2_keys.shape[0]:
-            return NEED_W2_ROWS
-        if ep[EP_RUNNING] == 0:
-            ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
-            ep[EP_T] = 0
-            ep[EP_COLLISIONS] = 0
-            ep[EP_HAS_PREV] = 0
-            ep[EP_RUNNING] = 1
-            for i in range(n):
-                ret[i] = 0.0
+        room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
+        if room != FINISHED:
+            return room
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret)
         tgt = ep[EP_TARGET]
         for i in range(n):
             s[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -324,18 +356,12 @@ def cq_run(
         for i in range(n):
             prev_s[i] = s[i]
         ep[EP_HAS_PREV] = 1
-        if done or ep[EP_T] >= max_steps:
-            e = ep[EP_INDEX]
-            out_steps[e] = ep[EP_T]
-            out_truncated[e] = not done
-            out_collisions[e] = ep[EP_COLLISIONS]
+        e = finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
+        if e >= 0:
             for i in range(n):
-                out_returns[e, i] = ret[i]
                 out_aug[e, i] = 0
             for row in range(aug_used[0]):
                 out_aug[e, aug_meta[row, 0]] += 1
-            ep[EP_RUNNING] = 0
-            ep[EP_INDEX] += 1
     return FINISHED
 
 

@@ -5,7 +5,8 @@ states met; the learner keeps them in plain arrays (``q``, ``aug_q``) refreshed 
 step, and these loops run the environment, the detector and the bookkeeping of BEHAVIOUR.md 5 in
 compiled code, returning after ``step_budget`` joint steps with the transitions to learn from.
 They mirror :func:`deepcq.tabular.kernels.cq_run` line by line, with the table updates replaced by
-transition records, and call the one implementation of the rules, :func:`deepcq.envs.dynamics.joint_step`.
+transition records, and call the one implementation of the rules, :func:`deepcq.envs.dynamics.joint_step_into`
+(with preallocated scratch, as the tabular loops).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from numba import njit
 
 from deepcq import numba_cache
 from deepcq.detector import push, significant
-from deepcq.envs.dynamics import joint_step, local_state
+from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.tabular import sparse
 from deepcq.tabular.kernels import (_augment, begin_episode, choose_action, detect, finish_episode, greedy, rand_int,
                                     seed_rng, table_room)
@@ -73,6 +74,8 @@ def cq_segment(
     new_pos = np.empty(n, dtype=np.int64)
     reward = np.empty(n, dtype=np.float64)
     collided = np.empty(n, dtype=np.bool_)
+    scratch_i = np.empty(n, dtype=np.int64)
+    scratch_b = np.empty((4, n), dtype=np.bool_)
     n_match = np.zeros(n, dtype=np.int64)
     match_agent = np.empty((n, n), dtype=np.int64)
     match_row = np.empty((n, n), dtype=np.int64)
@@ -95,7 +98,8 @@ def cq_segment(
                 continue
             choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                           n_match, match_agent, match_row)
-        done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                               scratch_i, scratch_b)
         ep[EP_T] += 1
         ep[EP_SEG] += 1
         for i in range(n):
@@ -178,6 +182,8 @@ def base_segment(
     new_pos = np.empty(n, dtype=np.int64)
     reward = np.empty(n, dtype=np.float64)
     collided = np.empty(n, dtype=np.bool_)
+    scratch_i = np.empty(n, dtype=np.int64)
+    scratch_b = np.empty((4, n), dtype=np.bool_)
     codes = np.empty(n, dtype=np.int64)
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
@@ -223,7 +229,8 @@ def base_segment(
                     actions[k] = greedy(q[k, codes[k]])
         for i in range(n):
             acted[i] = active[i]
-        done = joint_step(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided)
+        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                               scratch_i, scratch_b)
         ep[EP_T] += 1
         ep[EP_SEG] += 1
         for i in range(n):

@@ -24,7 +24,7 @@ def t_threshold(window: int, p_th: float) -> float:
     return float(stats.t.isf(p_th / 2.0, df=int(window) - 1))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def t_statistic(buf, mu):
     """One-sample t statistic of ``buf`` against ``mu``: +-inf for a constant window != mu, nan if == mu."""
     n = buf.shape[0]
@@ -55,14 +55,14 @@ def t_statistic(buf, mu):
     return (mean - mu) / math.sqrt(var / n)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def significant(buf, mu, t_crit):
     """The test's decision: ``|t| > t_crit`` (a constant window equal to ``mu`` is never significant)."""
     t = t_statistic(buf, mu)
     return not np.isnan(t) and abs(t) > t_crit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def push(buf, count, row, value):
     """Append ``value`` to ring ``buf[row]`` that has seen ``count[row]`` values; True once it is full."""
     w = buf.shape[1]

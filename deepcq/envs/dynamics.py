@@ -17,13 +17,13 @@ from numba import njit
 R_MOVE, R_WALL, R_COLLISION, R_GOAL = 0, 1, 2, 3
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _shares_goal(goals, i, j, cell):
     """Agents ``i`` and ``j`` may both stand on ``cell``: it is the goal of both."""
     return goals[i] == cell and goals[j] == cell
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, bumped, prop, moving, stopped):
     """Resolve one simultaneous move of all agents (BEHAVIOUR.md 2, rules 1-6).
 
@@ -88,7 +88,7 @@ def resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, b
             new_pos[i] = prop[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def touching(cell_rc, cell, target):
     """Pursuit: the agent on ``cell`` is adjacent (Manhattan distance 1) to the target."""
     d = abs(cell_rc[cell, 0] - cell_rc[target, 0]) + abs(cell_rc[cell, 1] - cell_rc[target, 1])
@@ -108,7 +108,7 @@ def joint_step(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_p
                            np.empty(n, dtype=np.int64), np.empty((4, n), dtype=np.bool_))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def joint_step_into(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, step_reward, collided,
                     scratch_int, scratch_bool):
     """:func:`joint_step` with caller-provided scratch (``int64[n]``, ``bool[4, n]``) for hot loops."""
@@ -155,7 +155,7 @@ def joint_step_into(nbr, cell_rc, goals, target, rewards, pos, active, actions, 
     return done
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def local_state(cell_rc, height, width, cell, target):
     """The agent's local state: its cell (mazes) or its offset to the target (pursuit)."""
     if target < 0:

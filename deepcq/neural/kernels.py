@@ -6,7 +6,8 @@ step, and these loops run the environment, the detector and the bookkeeping of B
 compiled code, returning after ``step_budget`` joint steps with the transitions to learn from.
 They mirror :func:`deepcq.tabular.kernels.cq_run` line by line, with the table updates replaced by
 transition records, and call the one implementation of the rules, :func:`deepcq.envs.dynamics.joint_step_into`
-(with preallocated scratch, as the tabular loops).
+(with preallocated scratch, as the tabular loops).  Like those, each loop proper is compiled without
+reference counting (``_nrt=False``) behind a wrapper that allocates its work arrays.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from deepcq import numba_cache
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.tabular import sparse
-from deepcq.tabular.kernels import (_augment, begin_episode, choose_action, detect, finish_episode, greedy, rand_int,
-                                    seed_rng, table_room)
+from deepcq.tabular.kernels import (_augment, begin_episode, choose_action, detect, finish_episode, greedy,
+                                    loop_scratch, rand_int, seed_rng, table_room)
 from deepcq.tabular.kernels import _aug_key as aug_key
 
 __all__ = ["seed_rng", "_augment"]  # re-exported for the learner
@@ -63,22 +64,26 @@ def cq_segment(
     """CQ-family acting and detection (BEHAVIOUR.md 5, steps 1-5) for ``step_budget`` joint steps;
     step 6 (the update) is recorded as transitions: one per match into ``tr_aug``, and with wU one
     into ``tr_own`` when there was no match."""
+    return _cq_segment_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
+        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
+        tr_aug, n_tr_aug, tr_own, n_tr_own, out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]),
+    )
+
+
+@njit(cache=True, _nrt=False)
+def _cq_segment_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
+        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
+        tr_aug, n_tr_aug, tr_own, n_tr_own, out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch,
+):
     n = pos.shape[0]
-    n_states = q.shape[1]
-    n_actions = q.shape[2]
-    s = np.empty(n, dtype=np.int64)
-    s_new = np.empty(n, dtype=np.int64)
-    actions = np.empty(n, dtype=np.int64)
-    acted = np.empty(n, dtype=np.bool_)
-    was_greedy = np.empty(n, dtype=np.bool_)
-    new_pos = np.empty(n, dtype=np.int64)
-    reward = np.empty(n, dtype=np.float64)
-    collided = np.empty(n, dtype=np.bool_)
-    scratch_i = np.empty(n, dtype=np.int64)
-    scratch_b = np.empty((4, n), dtype=np.bool_)
-    n_match = np.zeros(n, dtype=np.int64)
-    match_agent = np.empty((n, n), dtype=np.int64)
-    match_row = np.empty((n, n), dtype=np.int64)
+    s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
+        match_row, codes = scratch
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
@@ -152,7 +157,7 @@ def cq_segment(
     return FINISHED
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def joint_code(s, base):
     c = 0
     for i in range(s.shape[0] - 1, -1, -1):
@@ -175,16 +180,22 @@ def base_segment(
     called again once the learner has filled them.  Transitions: agent, code, action, reward, next
     code, terminal (JSAQ: joint action, mean reward, terminal = episode end).
     """
+    return _base_segment_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
+        ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, loop_scratch(pos.shape[0]),
+    )
+
+
+@njit(cache=True, _nrt=False)
+def _base_segment_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
+        ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, scratch,
+):
     n = pos.shape[0]
-    s = np.empty(n, dtype=np.int64)
-    actions = np.empty(n, dtype=np.int64)
-    acted = np.empty(n, dtype=np.bool_)
-    new_pos = np.empty(n, dtype=np.int64)
-    reward = np.empty(n, dtype=np.float64)
-    collided = np.empty(n, dtype=np.bool_)
-    scratch_i = np.empty(n, dtype=np.int64)
-    scratch_b = np.empty((4, n), dtype=np.bool_)
-    codes = np.empty(n, dtype=np.int64)
+    s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
+        match_row, codes = scratch
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT

@@ -5,6 +5,13 @@ implementation of the rules in :mod:`deepcq.envs.dynamics`.  Random numbers come
 generator (``np.random.random`` only), seeded by :func:`seed_rng`, so a seed gives bit-identical
 results.  The multi-agent loops keep their whole episode state in arrays so that they can return
 mid-episode when a sparse table needs to grow and be called again to continue.
+
+Speed: every loop is a thin wrapper that allocates its work arrays and calls the loop proper,
+compiled with ``_nrt=False`` (no reference counting) and with the helpers inlined
+(``inline="always"``).  With numba's reference counting each array view and each call paid atomic
+increments and decrements, which took about two thirds of the time of a joint step; without them a
+deadlocked GCQ episode runs about four times faster, with bit-identical results
+(``python -m deepcq.bench`` measures it).
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ def seed_rng(seed):
     np.random.seed(seed)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def greedy(q):
     """Lowest action index among the maxima (numpy argmax semantics)."""
     best = 0
@@ -44,12 +51,33 @@ def greedy(q):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def row_max(q):
+    """The largest action value (``np.max`` needs reference counting in some layouts)."""
+    best = q[0]
+    for a in range(1, q.shape[0]):
+        if q[a] > best:
+            best = q[a]
+    return best
+
+
+@njit(cache=True, inline="always")
 def rand_int(n):
     return min(int(np.random.random() * n), n - 1)
 
 
 @njit(cache=True)
+def loop_scratch(n):
+    """Work arrays of one joint step of ``n`` agents, allocated outside the no-refcount loops:
+    ``s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match,
+    match_agent, match_row, codes``."""
+    return (np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.bool_),
+            np.empty(n, np.bool_), np.empty(n, np.int64), np.empty(n, np.float64), np.empty(n, np.bool_),
+            np.empty(n, np.int64), np.empty((4, n), np.bool_), np.zeros(n, np.int64), np.empty((n, n), np.int64),
+            np.empty((n, n), np.int64), np.empty(n, np.int64))
+
+
+@njit(cache=True, inline="always")
 def place_random(n_cells, pos):
     """Agents and target on distinct random cells; returns the target cell."""
     n = pos.shape[0]
@@ -68,7 +96,7 @@ def place_random(n_cells, pos):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def start_episode(nbr, starts, target, random_placement, pos, active):
     """Reset positions; returns the episode's target cell."""
     for i in range(pos.shape[0]):
@@ -84,16 +112,15 @@ def start_episode(nbr, starts, target, random_placement, pos, active):
 def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement, rewards, max_steps,
              episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out):
     """Single-agent Q-learning (BEHAVIOUR.md 4), recording the last rewards of every (s, a)."""
-    pos = np.empty(1, dtype=np.int64)
-    active = np.empty(1, dtype=np.bool_)
-    actions = np.empty(1, dtype=np.int64)
-    new_pos = np.empty(1, dtype=np.int64)
-    reward = np.empty(1, dtype=np.float64)
-    collided = np.empty(1, dtype=np.bool_)
-    scratch_i = np.empty(1, dtype=np.int64)
-    scratch_b = np.empty((4, 1), dtype=np.bool_)
-    goals = np.full(1, goal, dtype=np.int64)
-    starts = np.full(1, start, dtype=np.int64)
+    _prelearn_loop(nbr, cell_rc, height, width, np.full(1, start, np.int64), np.full(1, goal, np.int64), target,
+                   random_placement, rewards, max_steps, episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out,
+                   np.empty(1, np.int64), np.empty(1, np.bool_), loop_scratch(1))
+
+
+@njit(cache=True, _nrt=False)
+def _prelearn_loop(nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+                   episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out, pos, active, scratch):
+    actions, new_pos, reward, collided, scratch_i, scratch_b = scratch[2], scratch[5], scratch[6], scratch[7], scratch[8], scratch[9]
     n_actions = q.shape[1]
     for ep in range(episodes):
         tgt = start_episode(nbr, starts, target, random_placement, pos, active)
@@ -112,19 +139,19 @@ def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement,
             row = s * n_actions + a
             push(er_buf, er_n, row, r)
             s2 = local_state(cell_rc, height, width, pos[0], tgt)
-            target_value = r if done else r + gamma * np.max(q[s2])
+            target_value = r if done else r + gamma * row_max(q[s2])
             q[s, a] += alpha * (target_value - q[s, a])
             if done or t >= max_steps:
                 break
         steps_out[ep] = t
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _aug_key(k, sk, sl, n_states):
     return (k * n_states + sk) * n_states + sl
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, t_episode):
     """Open the pair ``(s_k, s_l)`` of agent ``k``: its Q-values start as a copy of ``Q_k(s_k)``."""
     row = aug_used[0]
@@ -140,7 +167,7 @@ def _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_us
     aug_state_n[k, sk] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys):
     """FINISHED if one more step fits the sparse tables, else which one must grow first.
 
@@ -152,7 +179,7 @@ def table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys):
     return FINISHED
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret):
     """Start a new episode in the episode state ``ep`` unless one is running."""
     if ep[EP_RUNNING] == 0:
@@ -165,7 +192,7 @@ def begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret):
             ret[i] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns):
     """Record the episode if it ended (or hit the cap); returns its index, or -1 while it goes on."""
     if not done and ep[EP_T] < max_steps:
@@ -181,7 +208,7 @@ def finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_colli
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                   n_match, match_agent, match_row):
     """BEHAVIOUR.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
@@ -215,7 +242,7 @@ def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, ep
         actions[k] = greedy(aug_q[match_row[k, rand_int(n_match[k])]])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit, episode,
            q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
            w2_keys, w2_rows, w2_buf, w2_n, w2_used):
@@ -285,22 +312,27 @@ def cq_run(
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
 ):
     """The CQ family's multi-agent phase (BEHAVIOUR.md 5), until ``end_episode`` or a table is full."""
+    return _cq_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
+        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]),
+    )
+
+
+@njit(cache=True, _nrt=False)
+def _cq_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
+        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch,
+):
     n = pos.shape[0]
     n_states = q.shape[1]
-    n_actions = q.shape[2]
-    s = np.empty(n, dtype=np.int64)
-    s_new = np.empty(n, dtype=np.int64)
-    actions = np.empty(n, dtype=np.int64)
-    acted = np.empty(n, dtype=np.bool_)
-    was_greedy = np.empty(n, dtype=np.bool_)
-    new_pos = np.empty(n, dtype=np.int64)
-    reward = np.empty(n, dtype=np.float64)
-    collided = np.empty(n, dtype=np.bool_)
-    scratch_i = np.empty(n, dtype=np.int64)
-    scratch_b = np.empty((4, n), dtype=np.bool_)
-    n_match = np.zeros(n, dtype=np.int64)
-    match_agent = np.empty((n, n), dtype=np.int64)
-    match_row = np.empty((n, n), dtype=np.int64)
+    s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
+        match_row, codes = scratch
     while ep[EP_INDEX] < end_episode:
         room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
         if room != FINISHED:
@@ -346,12 +378,12 @@ def cq_run(
                         if sw_pessimistic:
                             nxt = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], s_new[match_agent[k, m]], n_states))
                         if nxt >= 0:
-                            target_value = r + gamma * np.max(aug_q[nxt])
+                            target_value = r + gamma * row_max(aug_q[nxt])
                         else:
-                            target_value = r + gamma * np.max(q[k, s_new[k]])
+                            target_value = r + gamma * row_max(q[k, s_new[k]])
                     aug_q[row, a] += alpha * (target_value - aug_q[row, a])
             elif sw_update_unaugmented:
-                target_value = r if terminal else r + gamma * np.max(q[k, s_new[k]])
+                target_value = r if terminal else r + gamma * row_max(q[k, s_new[k]])
                 q[k, sk, a] += alpha * (target_value - q[k, sk, a])
         for i in range(n):
             prev_s[i] = s[i]
@@ -365,7 +397,7 @@ def cq_run(
     return FINISHED
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def joint_code(codes, base):
     """Index of the joint state ``codes`` (one code per agent, each < ``base``)."""
     c = 0
@@ -387,20 +419,25 @@ def baseline_run(
     local state) and by its local state otherwise.
     """
     n = starts.shape[0] if not random_placement else goals.shape[0]
-    pos = np.empty(n, dtype=np.int64)
-    active = np.empty(n, dtype=np.bool_)
-    actions = np.empty(n, dtype=np.int64)
-    new_pos = np.empty(n, dtype=np.int64)
-    reward = np.empty(n, dtype=np.float64)
-    collided = np.empty(n, dtype=np.bool_)
-    scratch_i = np.empty(n, dtype=np.int64)
-    scratch_b = np.empty((4, n), dtype=np.bool_)
-    acted = np.empty(n, dtype=np.bool_)
-    s = np.empty(n, dtype=np.int64)
-    s_new = np.empty(n, dtype=np.int64)
-    codes = np.empty(n, dtype=np.int64)
+    _baseline_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        mode, epsilon, alpha, gamma, episode_begin, episode_end, q,
+        out_steps, out_truncated, out_collisions, out_returns,
+        np.empty(n, np.int64), np.empty(n, np.bool_), np.zeros(n, np.float64), loop_scratch(n),
+    )
+
+
+@njit(cache=True, _nrt=False)
+def _baseline_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        mode, epsilon, alpha, gamma, episode_begin, episode_end, q,
+        out_steps, out_truncated, out_collisions, out_returns,
+        pos, active, ret, scratch,
+):
+    n = pos.shape[0]
+    s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
+        match_row, codes = scratch
     base = nbr.shape[0] if not random_placement else (2 * height - 1) * (2 * width - 1)
-    ret = np.zeros(n, dtype=np.float64)
     for e in range(episode_begin, episode_end):
         tgt = start_episode(nbr, starts, target, random_placement, pos, active)
         t = 0
@@ -445,7 +482,7 @@ def baseline_run(
                 for i in range(n):
                     r += reward[i]
                 r /= n
-                target_value = r if done else r + gamma * np.max(q[0, j2])
+                target_value = r if done else r + gamma * row_max(q[0, j2])
                 q[0, j, ja] += alpha * (target_value - q[0, j, ja])
             else:
                 for k in range(n):
@@ -453,7 +490,7 @@ def baseline_run(
                         continue
                     terminal = done or not active[k]
                     sk, sk2 = (s[k], s_new[k]) if mode == 0 else (j, j2)
-                    target_value = reward[k] if terminal else reward[k] + gamma * np.max(q[k, sk2])
+                    target_value = reward[k] if terminal else reward[k] + gamma * row_max(q[k, sk2])
                     q[k, sk, actions[k]] += alpha * (target_value - q[k, sk, actions[k]])
             if done or t >= max_steps:
                 out_steps[e] = t

@@ -21,7 +21,7 @@ def new_map(capacity: int) -> tuple[np.ndarray, np.ndarray]:
     return np.full(cap, EMPTY, dtype=np.int64), np.full(cap, EMPTY, dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _slot(keys, key):
     mask = keys.shape[0] - 1
     h = ((key >> 13) ^ key ^ (key >> 29)) * 40503
@@ -31,7 +31,7 @@ def _slot(keys, key):
     return i
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lookup(keys, rows, key):
     """Row stored for ``key``, or -1."""
     i = _slot(keys, key)
@@ -40,7 +40,7 @@ def lookup(keys, rows, key):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def insert(keys, rows, key, row):
     """Store ``key -> row`` (the caller keeps the load factor below one half)."""
     i = _slot(keys, key)

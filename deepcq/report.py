@@ -325,8 +325,8 @@ def write(out: Path, docs: Path) -> Path:
               "by the report itself; red: the thesis's 0.346 ms (CQ) and 0.330 ms (GPCQ).", "",
               "![time](figures/time_per_step.png)", "",
               "| method | ours (µs/step) | thesis (µs/step) | speed-up |", "|---|---|---|---|"]
-    lines += [f"| {m} | {v:.3f} | {ref.get(m, float('nan')):.0f} | "
-              f"{(ref[m] / v if m in ref else float('nan')):.0f}x |" for m, v in timing.items()] + [""]
+    lines += [f"| {m} | {v:.3f} | " + (f"{ref[m]:.0f} | {ref[m] / v:.0f}x |" if m in ref else "not in thesis | – |")
+              for m, v in timing.items()] + [""]
 
     curves, cum_steps, block = rmse_by_epsilon()
     figures.rmse_curves(fig_dir / "rmse_prelearning.png", curves, cum_steps, block)

@@ -84,6 +84,10 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
         method = get_method(cfg["method"]["name"])
         params = make_params(cfg)
         game = make_game(cfg["env"], cfg["max_steps"], cfg.get("rewards"))
+        if backend == "mlp":
+            from deepcq.neural.config import MLPConfig
+
+            MLPConfig(**{k: v for k, v in cfg["backend"].items() if k != "name"})  # one-line ValueError if bad
         if backend == "tabular" and not method.prelearns:
             # JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
             check_memory(game, method.family, int(cfg.get("memory_limit", DEFAULT_MEMORY_LIMIT)))
@@ -94,7 +98,7 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
     return game, method, params
 
 
-def _game_digest(game: Game, pre: Prelearn, seed: int) -> str:
+def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
     h = hashlib.sha256()
     for arr in (game.nbr, game.cell_rc, game.starts, game.goals, game.rewards):
         h.update(np.ascontiguousarray(arr).tobytes())
@@ -107,7 +111,7 @@ def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None
     """Prelearned tables, cached by every parameter that affects them (never reused across others)."""
     if cache_dir is None:
         return prelearn(game, pre, seed)
-    path = Path(cache_dir) / f"{game.name}-{_game_digest(game, pre, seed)}.npz"
+    path = Path(cache_dir) / f"{game.name}-{game_digest(game, pre, seed)}.npz"
     if path.exists():
         with np.load(path) as z:
             return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
@@ -232,9 +236,11 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
         from deepcq import neural
 
         neural_cfg = neural.MLPConfig(**{k: v for k, v in cfg["backend"].items() if k != "name"})
-    shared_pre = None
+    shared_pre = shared_nets = None
     if method.prelearns and not params.prelearn.per_trial and todo:
         shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)
+        if backend == "mlp":
+            shared_nets = neural.cached_prelearned_nets(game, params, neural_cfg, cfg["seed"], cache_dir)
     bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend} {game.name}", unit="ep",
                disable=not cfg.get("progress", True), leave=False)
     t0 = time.perf_counter()
@@ -246,7 +252,8 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
             if method.prelearns and pre is None:
                 pre = cached_prelearn(game, params.prelearn, seed, cache_dir)
             if backend == "mlp":
-                result = neural.run_trial(game, method, params, seed, neural_cfg, pre=pre, progress=bar.update)
+                result = neural.run_trial(game, method, params, seed, neural_cfg, pre=pre, progress=bar.update,
+                                          nets=shared_nets)
             else:
                 result = run_trial(game, method, params, seed, pre=pre, progress=bar.update,
                                    memory_limit=int(cfg.get("memory_limit", 4 * 2**30)))

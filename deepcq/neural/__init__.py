@@ -5,7 +5,10 @@ Public API for the runner: :class:`MLPConfig` and :func:`run_trial`.  See docs/n
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -16,29 +19,73 @@ from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
 
-__all__ = ["MLPConfig", "run_trial", "build_cq"]
+__all__ = ["MLPConfig", "run_trial", "build_cq", "prelearned_nets", "cached_prelearned_nets"]
 
 
-def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPConfig, pre: Prelearned | None = None):
-    """Seed, prelearn ``Q_k`` (DQN, epsilon of ``params.prelearn``) and return the CQ learner and the
-    prelearning steps per episode."""
+def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) -> tuple[list[dict], np.ndarray]:
+    """Every agent's ``Q_k`` prelearned by DQN at the prelearning epsilon (BEHAVIOUR.md 4), as state
+    dicts, and the prelearning steps per episode."""
     from deepcq.neural import kernels
-    from deepcq.neural.learner import NeuralCQ, prelearn_nets, setup_torch
+    from deepcq.neural.learner import prelearn_nets, setup_torch
     from deepcq.neural.nets import features
 
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)
-    if pre is None:
-        pre = prelearn(game, params.prelearn, seed)  # the expected-reward tables (discrete)
     own, _ = features(game, config.features, device)
     episodes = params.prelearn.episodes if config.prelearn_episodes is None else config.prelearn_episodes
     nets, steps = prelearn_nets(game, params, config, device, own, episodes)
-    return NeuralCQ(game, method, params, config, pre, nets, seed, device), steps
+    return [{k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for net in nets], steps
+
+
+def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int, cache_dir: Path | None):
+    """:func:`prelearned_nets`, cached on disk (``.pt``, loaded with ``weights_only=True``) under a key of
+    the game, the prelearning parameters, every mlp setting and the seed; shared by the trials of a run
+    and by the methods on a game, as the tabular prelearning is."""
+    if cache_dir is None:
+        return prelearned_nets(game, params, config, seed)
+    from deepcq import io as dio
+    from deepcq.run import game_digest
+
+    h = hashlib.sha256((game_digest(game, params.prelearn, seed) + repr(dataclasses.astuple(config))).encode())
+    path = Path(cache_dir) / f"{game.name}-mlp-{h.hexdigest()[:20]}.pt"
+    if path.exists():
+        saved = torch.load(path, weights_only=True)
+        return saved["nets"], saved["steps"].numpy()
+    nets, steps = prelearned_nets(game, params, config, seed)
+    dio.torch_save(path, {"nets": nets, "steps": torch.from_numpy(np.ascontiguousarray(steps))})
+    return nets, steps
+
+
+def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPConfig, pre: Prelearned | None = None,
+             nets: tuple[list[dict], np.ndarray] | None = None):
+    """The CQ learner of one trial and the prelearning steps per episode.
+
+    ``nets`` (from :func:`prelearned_nets`) are the prelearned ``Q_k``; without them they are prelearned
+    here with the trial's ``seed``.  The generators are seeded with ``seed`` after prelearning, so a
+    trial's multi-agent phase depends only on its prelearned networks and its seed."""
+    from deepcq.neural import kernels
+    from deepcq.neural.learner import NeuralCQ, setup_torch
+    from deepcq.neural.nets import features, make_mlp
+
+    if pre is None:
+        pre = prelearn(game, params.prelearn, seed)  # the expected-reward tables (discrete)
+    state_dicts, steps = prelearned_nets(game, params, config, seed) if nets is None else nets
+    device = setup_torch(config, seed)
+    kernels.seed_rng(seed)
+    own, _ = features(game, config.features, device)
+    q_nets = []
+    for sd in state_dicts:
+        net = make_mlp(own.shape[2], 4, config, device)
+        net.load_state_dict(sd)
+        q_nets.append(net)
+    return NeuralCQ(game, method, params, config, pre, q_nets, seed, device), steps
 
 
 def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,
-              pre: Prelearned | None = None, episodes: int | None = None, progress=None) -> TrialResult:
-    """One trial of any method with the mlp backend (BEHAVIOUR.md 4-5 with networks)."""
+              pre: Prelearned | None = None, episodes: int | None = None, progress=None,
+              nets: tuple[list[dict], np.ndarray] | None = None) -> TrialResult:
+    """One trial of any method with the mlp backend (BEHAVIOUR.md 4-5 with networks); CQ-family
+    methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import DQN, setup_torch
     from deepcq.neural.nets import features
@@ -47,7 +94,7 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
     episodes = params.budget(method.family) if episodes is None else episodes
     t0 = time.perf_counter()
     if method.prelearns:
-        learner, steps = build_cq(game, method, params, seed, config, pre)
+        learner, steps = build_cq(game, method, params, seed, config, pre, nets)
         result = learner.train(episodes, progress=progress)
         result.tables["prelearn_steps"] = torch.from_numpy(np.ascontiguousarray(steps))
         result.wall_s = time.perf_counter() - t0

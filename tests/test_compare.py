@@ -1,0 +1,47 @@
+"""``python -m deepcq.compare``: both backends run through the runner, figure and table written, reruns skip."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from deepcq import compare
+
+TINY = ["episodes=200", "prelearn.episodes=300", "backend.prelearn_episodes=30", "backend.warmup=32",
+        "backend.batch_size=32", "max_steps=200", "progress=false"]
+
+
+def test_compare_runs_both_backends_and_writes_figure_and_table(tmp_path, capsys):
+    argv = ["methods=gpcq", "games=tunnel_to_goal", "trials=2", "jobs=1", "tabular_from=none",
+            f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", *TINY]
+    assert compare.main(argv) == 0
+    for backend in ("tabular", "mlp"):
+        s = json.loads((tmp_path / "runs" / "tunnel_to_goal" / f"gpcq-{backend}-seed0" / "summary.json").read_text())
+        assert s["backend"] == backend and s["complete"] and s["trials_done"] == 2 and s["episodes"] == 200
+    assert (tmp_path / "docs" / "figures" / "compare_tunnel_to_goal_gpcq.png").stat().st_size > 1000
+    page = (tmp_path / "docs" / "neural_compare.md").read_text()
+    row = next(line for line in page.splitlines() if line.startswith("| tunnel_to_goal | gpcq |"))
+    assert row.split("|")[3].strip() == "11.3 ± 0.616"  # the thesis's Table 5.3 figure for gpcq
+    assert "python -m deepcq.compare" in page
+    capsys.readouterr()
+    assert compare.main(argv) == 0  # finished runs are read, not rerun
+    assert "0 runs to do" in capsys.readouterr().out
+
+
+def test_tabular_side_read_from_a_complete_reproduction_cell(tmp_path):
+    repro = tmp_path / "thesis" / "isr" / "gpcq-tabular-seed0"
+    repro.mkdir(parents=True)
+    (repro / "summary.json").write_text(json.dumps({"complete": True, "trials": 50}))
+    args = compare.parse_args([f"tabular_from={tmp_path / 'thesis'}", f"out={tmp_path / 'runs'}"])
+    assert compare.source_dir(args, "gpcq", "isr", "tabular") == repro
+    assert compare.source_dir(args, "gpcq", "isr", "mlp") == tmp_path / "runs" / "isr" / "gpcq-mlp-seed0"
+    assert compare.source_dir(args, "gpcq", "cmu", "tabular") == tmp_path / "runs" / "cmu" / "gpcq-tabular-seed0"
+
+
+@pytest.mark.parametrize("arg, word", [("games=nope", "nope"), ("methods=dqn", "dqn"), ("trials=0", "trials"),
+                                       ("jobs", "key=value"), ("backend.lr=-1", "lr")])
+def test_bad_arguments_one_line(arg, word, capsys):
+    assert compare.main([arg]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and word in err and "\n" not in err

@@ -18,8 +18,9 @@ replay_flush: 32
 target_update: hard
 target_period: 100
 tau: 0.01
-prelearn_episodes: 2000
+prelearn_episodes: null     # null: prelearn.episodes (the thesis: 10,000)
 prelearn_train_every: 16
+wu_prelearned_replay: true
 lazy_cache_above: 1024
 device: cpu
 num_threads: 0

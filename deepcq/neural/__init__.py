@@ -19,12 +19,21 @@ from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
 
-__all__ = ["MLPConfig", "run_trial", "build_cq", "prelearned_nets", "cached_prelearned_nets"]
+__all__ = ["MLPConfig", "PrelearnedNets", "run_trial", "build_cq", "prelearned_nets", "cached_prelearned_nets"]
 
 
-def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) -> tuple[list[dict], np.ndarray]:
-    """Every agent's ``Q_k`` prelearned by DQN at the prelearning epsilon (BEHAVIOUR.md 4), as state
-    dicts, and the prelearning steps per episode."""
+@dataclasses.dataclass
+class PrelearnedNets:
+    """Prelearned ``Q_k`` of every agent (state dicts), the steps per prelearning episode and each
+    agent's prelearning replay (see :func:`deepcq.neural.learner.prelearn_nets`)."""
+
+    nets: list[dict]
+    steps: np.ndarray
+    replay: list[torch.Tensor]
+
+
+def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) -> PrelearnedNets:
+    """Every agent's ``Q_k`` prelearned by DQN at the prelearning epsilon (BEHAVIOUR.md 4)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import prelearn_nets, setup_torch
     from deepcq.neural.nets import features
@@ -33,11 +42,13 @@ def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) ->
     kernels.seed_rng(seed)
     own, _ = features(game, config.features, device)
     episodes = params.prelearn.episodes if config.prelearn_episodes is None else config.prelearn_episodes
-    nets, steps = prelearn_nets(game, params, config, device, own, episodes)
-    return [{k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for net in nets], steps
+    nets, steps, replay = prelearn_nets(game, params, config, device, own, episodes)
+    return PrelearnedNets([{k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for net in nets],
+                          steps, replay)
 
 
-def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int, cache_dir: Path | None):
+def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
+                           cache_dir: Path | None) -> PrelearnedNets:
     """:func:`prelearned_nets`, cached on disk (``.pt``, loaded with ``weights_only=True``) under a key of
     the game, the prelearning parameters, every mlp setting and the seed; shared by the trials of a run
     and by the methods on a game, as the tabular prelearning is."""
@@ -50,14 +61,15 @@ def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: 
     path = Path(cache_dir) / f"{game.name}-mlp-{h.hexdigest()[:20]}.pt"
     if path.exists():
         saved = torch.load(path, weights_only=True)
-        return saved["nets"], saved["steps"].numpy()
-    nets, steps = prelearned_nets(game, params, config, seed)
-    dio.torch_save(path, {"nets": nets, "steps": torch.from_numpy(np.ascontiguousarray(steps))})
-    return nets, steps
+        return PrelearnedNets(saved["nets"], saved["steps"].numpy(), saved["replay"])
+    result = prelearned_nets(game, params, config, seed)
+    dio.torch_save(path, {"nets": result.nets, "steps": torch.from_numpy(np.ascontiguousarray(result.steps)),
+                          "replay": result.replay})
+    return result
 
 
 def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPConfig, pre: Prelearned | None = None,
-             nets: tuple[list[dict], np.ndarray] | None = None):
+             nets: PrelearnedNets | None = None):
     """The CQ learner of one trial and the prelearning steps per episode.
 
     ``nets`` (from :func:`prelearned_nets`) are the prelearned ``Q_k``; without them they are prelearned
@@ -69,21 +81,21 @@ def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPC
 
     if pre is None:
         pre = prelearn(game, params.prelearn, seed)  # the expected-reward tables (discrete)
-    state_dicts, steps = prelearned_nets(game, params, config, seed) if nets is None else nets
+    nets = prelearned_nets(game, params, config, seed) if nets is None else nets
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)
     own, _ = features(game, config.features, device)
     q_nets = []
-    for sd in state_dicts:
+    for sd in nets.nets:
         net = make_mlp(own.shape[2], 4, config, device)
         net.load_state_dict(sd)
         q_nets.append(net)
-    return NeuralCQ(game, method, params, config, pre, q_nets, seed, device), steps
+    return NeuralCQ(game, method, params, config, pre, q_nets, seed, device, nets.replay), nets.steps
 
 
 def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,
               pre: Prelearned | None = None, episodes: int | None = None, progress=None,
-              nets: tuple[list[dict], np.ndarray] | None = None) -> TrialResult:
+              nets: PrelearnedNets | None = None) -> TrialResult:
     """One trial of any method with the mlp backend (BEHAVIOUR.md 4-5 with networks); CQ-family
     methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`)."""
     from deepcq.neural import kernels

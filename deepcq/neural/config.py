@@ -34,8 +34,9 @@ class MLPConfig:
     target_update: str = "hard"
     target_period: int = 100  # training steps between hard target updates
     tau: float = 0.01  # soft target update rate
-    prelearn_episodes: int | None = 2_000  # neural prelearning of Q_k; None = params.prelearn.episodes
+    prelearn_episodes: int | None = None  # neural prelearning episodes of Q_k; None = params.prelearn.episodes (thesis: 10,000)
     prelearn_train_every: int = 16  # single-agent steps between training steps in prelearning
+    wu_prelearned_replay: bool = True  # wU: Q_k's replay starts with its prelearning transitions
     lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
     device: str = "cpu"
     num_threads: int = 0  # torch.set_num_threads when > 0

@@ -73,6 +73,13 @@ class Replay:
     def sample(self) -> torch.Tensor:
         return self.rb.sample()["tr"].to(self.device)
 
+    def contents(self) -> torch.Tensor:
+        """Every stored transition (in storage order), ``[len, columns]`` on the CPU."""
+        self.flush()
+        if self.size == 0:
+            return torch.zeros((0, 6), dtype=torch.float64)
+        return self.rb[: self.size]["tr"].cpu()
+
     def __len__(self):
         return self.size
 
@@ -256,11 +263,14 @@ class DQN:
 
 
 def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch.Tensor, episodes: int):
-    """Each agent's ``Q_k`` by DQN in its single-agent game at the prelearning epsilon (BEHAVIOUR.md 4)."""
+    """Each agent's ``Q_k`` by DQN in its single-agent game at the prelearning epsilon (BEHAVIOUR.md 4).
+
+    Returns the networks, the steps per episode and each agent's prelearning replay (transitions
+    ``agent, s, a, r, s2, terminal`` with ``agent`` = k), which wU's training of ``Q_k`` starts from."""
     p = params.prelearn
     n = game.n_agents
     runs = [0] if game.kind == "pursuit" else list(range(n))
-    nets, steps = [], []
+    nets, steps, replays = [], [], []
     pcfg = MLPConfig(**{**_asdict(cfg), "train_every": cfg.prelearn_train_every})
     for k in runs:
         single = game.single_agent(k)
@@ -268,10 +278,16 @@ def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch
         out = dqn.run(episodes) if episodes > 0 else _outputs(0, 1)
         nets.append(dqn.nets[0])
         steps.append(out[0])
+        replays.append(dqn.replay.contents())
     if game.kind == "pursuit":
         nets = [nets[0]] + [copy.deepcopy(nets[0]) for _ in range(n - 1)]
         steps = steps * n
-    return nets, np.stack(steps)
+        replays = replays * n
+    for k, rows in enumerate(replays):
+        rows = rows.clone()
+        rows[:, 0] = k
+        replays[k] = rows
+    return nets, np.stack(steps), replays
 
 
 def _asdict(cfg: MLPConfig) -> dict:
@@ -300,7 +316,7 @@ class NeuralCQ:
     """
 
     def __init__(self, game: Game, method: Method, params: Params, cfg: MLPConfig, pre: Prelearned,
-                 q_nets: list[nn.Module], seed: int, device):
+                 q_nets: list[nn.Module], seed: int, device, prelearn_replay: list[torch.Tensor] | None = None):
         if not method.prelearns:
             raise ValueError(f"{method.name} is not a CQ-family method")
         self.game, self.method, self.params, self.cfg, self.device = game, method, params, cfg, device
@@ -333,6 +349,12 @@ class NeuralCQ:
         self.sync = TargetSync(cfg, online + [self.offsets.weight.data], target + [self.off_target])
         self.replay_aug = Replay(cfg, device)
         self.replay_own = Replay(cfg, device)
+        if wu and cfg.wu_prelearned_replay and prelearn_replay:
+            # wU keeps training Q_k with DQN: its replay starts with the prelearning transitions (an
+            # equal share per agent), so that updates in the states met now do not undo Q_k elsewhere
+            share = cfg.buffer_size // n
+            self.replay_own.extend(torch.cat([r[:share] for r in prelearn_replay]).numpy())
+            self.replay_own.flush()
         # discrete state, as the tabular CQState (per-pair rows allocated on first use behind hash maps)
         self.q = np.zeros((n, S, 4), np.float32)
         self.er = np.ascontiguousarray(pre.er, dtype=np.float64)

@@ -12,9 +12,9 @@ count, a generated maze (:func:`deepcq.envs.generated.generated_game`, ``goal_mo
 * ``tracemalloc_peak_bytes`` (tabular): the peak of numpy allocations during construction and
   training, transient copies when a sparse table doubles included (torch memory is not traced);
 * ``augmented_pairs`` and ``w2_rows`` (CQ family): pairs opened (all agents) and stage-2 windows;
-* ``status``: ``ok``; ``refused`` (JSQ/JSAQ table, or the mlp backend's dense pair maps, over
-  ``--memory-limit``: ``need_bytes`` says how much it would take); ``infeasible`` (the maze is too small
-  for that many agents); ``open`` (backend missing).
+* ``status``: ``ok``; ``refused`` (JSQ/JSAQ table over ``--memory-limit``: ``need_bytes`` says how
+  much it would take); ``infeasible`` (the maze is too small for that many agents); ``skipped`` (a size
+  outside ``--mlp-sizes``); ``open`` (backend missing).
 
 Prelearning is *not* run by default: the CQ family gets the exact single-agent tables (``Q_k`` of
 the shortest paths, ``ER_k`` the deterministic single-agent rewards), which is what prelearning
@@ -119,13 +119,6 @@ def nbytes(*objs) -> int:
     return total
 
 
-def mlp_pair_bytes(game: Game) -> int:
-    """At least what the mlp CQ learner allocates for its dense per-pair maps (``n * S * S`` rows: pair and
-    stage-2 indices, augmented rows, offsets and their copies, read off deepcq/neural/learner.py)."""
-    n, S = game.n_agents, game.n_states
-    return n * S * S * (8 + 4 * 8 + 4 * 4 + 5 * 8 + 3 * 4 * 4)
-
-
 def _record(**kw) -> dict:
     rec = {k: None for k in RECORD_KEYS}
     rec.update(kw)
@@ -214,26 +207,54 @@ def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) ->
     neural = _neural()
     if neural is None:
         return _record(**base, method="gpcq", backend="mlp", status="open", reason="deepcq.neural.run_trial missing")
-    need = mlp_pair_bytes(game)
-    if need > opts.memory_limit:
-        return _record(**base, method="gpcq", backend="mlp", status="refused", need_bytes=need,
-                       reason=f"dense n*S*S pair maps of the mlp learner, at least {need:.3g} bytes, over memory_limit")
     if base["size"] not in opts.mlp_sizes:
-        return _record(**base, method="gpcq", backend="mlp", status="skipped", need_bytes=need,
+        return _record(**base, method="gpcq", backend="mlp", status="skipped",
                        reason=f"size not in --mlp-sizes {opts.mlp_sizes} (time budget)")
     import dataclasses
 
     short = dataclasses.replace(game, max_steps=opts.mlp_max_steps)
     t0 = time.perf_counter()
-    cfg = neural.MLPConfig(prelearn_episodes=0, num_threads=1)
-    learner, _ = neural.build_cq(short, get_method("gpcq"), params, opts.seed, cfg, pre)
+    cfg = neural.MLPConfig(num_threads=1)
+    nets, err = fitted_nets(game, pre, cfg, opts.seed, opts.mlp_fit_steps)
+    learner, _ = neural.build_cq(short, get_method("gpcq"), params, opts.seed, cfg, pre, nets)
     setup = time.perf_counter() - t0
     res = learner.train(opts.mlp_episodes)
-    aug = int(np.asarray(learner.aug_used)[0]) if hasattr(learner, "aug_used") else None
     return _record(**base, method="gpcq", backend="mlp", status="ok", episodes=opts.mlp_episodes,
-                   agent_steps=res.agent_steps, seconds=res.wall_s, table_bytes=nbytes(learner), need_bytes=need,
-                   augmented_pairs=aug, setup_s=setup,
-                   reason=f"untrained nets (prelearn_episodes=0), max_steps={opts.mlp_max_steps}")
+                   agent_steps=res.agent_steps, seconds=res.wall_s, table_bytes=nbytes(learner),
+                   augmented_pairs=int(learner.aug_used[0]), w2_rows=int(learner.w2_used[0]), setup_s=setup,
+                   reason=f"Q_k nets fitted to the exact single-agent Q ({opts.mlp_fit_steps} Adam steps, greedy "
+                          f"action agrees in {err:.0%} of states), max_steps={opts.mlp_max_steps}")
+
+
+def fitted_nets(game: Game, pre: Prelearned, cfg, seed: int, steps: int, batch: int = 512):
+    """``Q_k`` networks regressed on the tables ``pre.q`` (the mlp counterpart of giving the tabular
+    learner the exact single-agent tables); returns them and the share of states where their greedy
+    action is a greedy action of the table."""
+    import torch
+
+    from deepcq.neural import PrelearnedNets
+    from deepcq.neural.nets import features, make_mlp
+
+    torch.manual_seed(seed)
+    own, _ = features(game, cfg.features)
+    S = game.n_states
+    nets, agree = [], []
+    for k in range(game.n_agents):
+        net = make_mlp(own.shape[2], 4, cfg)
+        target = torch.as_tensor(pre.q[k], dtype=torch.float32)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+        for _ in range(steps):
+            idx = torch.randint(S, (min(batch, S),))
+            loss = torch.nn.functional.mse_loss(net(own[k][idx]), target[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            q = torch.cat([net(own[k][torch.arange(i, min(i + 1024, S))]) for i in range(0, S, 1024)])
+            best = target.max(dim=1, keepdim=True).values
+            agree.append(float((target.gather(1, q.argmax(dim=1, keepdim=True)) == best).float().mean()))
+        nets.append({n: v.detach().clone() for n, v in net.state_dict().items()})
+    return PrelearnedNets(nets, np.zeros((game.n_agents, 0), np.int64), []), float(np.mean(agree))
 
 
 def _warm_up(opts) -> None:
@@ -245,7 +266,8 @@ def _warm_up(opts) -> None:
         run_baseline(g, get_method(m), Params(), 0, episodes=2)
     neural = _neural() if "gpcq-mlp" in opts.methods else None
     if neural is not None:
-        learner, _ = neural.build_cq(g, get_method("gpcq"), Params(), 0, neural.MLPConfig(prelearn_episodes=0, num_threads=1), pre)
+        cfg = neural.MLPConfig(num_threads=1)
+        learner, _ = neural.build_cq(g, get_method("gpcq"), Params(), 0, cfg, pre, fitted_nets(g, pre, cfg, 0, 10)[0])
         learner.train(2)
 
 
@@ -446,9 +468,10 @@ def scaling_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--baseline-episodes", type=int, default=50)
     ap.add_argument("--max-steps", type=int, default=2000, help="episode cap of the generated games")
     ap.add_argument("--prelearn-episodes", type=int, default=0, help="0: exact single-agent tables (default)")
-    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=[8, 16, 32, 64], help="sizes to run gpcq-mlp at")
+    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(SIZES), help="sizes to run gpcq-mlp at")
     ap.add_argument("--mlp-episodes", type=int, default=5)
     ap.add_argument("--mlp-max-steps", type=int, default=200)
+    ap.add_argument("--mlp-fit-steps", type=int, default=300, help="Adam steps fitting each Q_k net to the exact Q")
     ap.add_argument("--memory-limit", type=int, default=DEFAULT_MEMORY_LIMIT)
     ap.add_argument("--repeat", type=int, default=3, help="tabular measurements: median of this many runs")
     ap.add_argument("--seed", type=int, default=0)
@@ -491,7 +514,9 @@ def tables_main(argv: list[str]) -> None:
 
 LEARN_SIZES = (16, 32, 64)
 LEARN_AGENTS = (2, 4)
-LEARN_METHODS = ("independent", "gpcq", "gpcqwu")
+LEARN_METHODS = ("independent", "gpcq", "gpcqwu", "gpcq-mlp", "gpcqwu-mlp")
+LEARN_MLP_SIZES = (16,)  # neural prelearning with epsilon 0.8 is a random walk: 32 x 32 costs minutes per agent
+LEARN_MLP_AGENTS = (2,)
 
 
 def optimum(game: Game) -> tuple[int, str]:
@@ -510,13 +535,28 @@ def learning(opts) -> list[dict]:
             t0 = time.perf_counter()
             pre = prelearn(game, Prelearn(episodes=pre_eps), opts.seed)
             pre_s = time.perf_counter() - t0
+            nets, nets_s = None, 0.0
             for meth in opts.methods:
-                m = get_method(meth)
+                name, mlp = meth.removesuffix("-mlp"), meth.endswith("-mlp")
+                if mlp and (size not in opts.mlp_sizes or n not in opts.mlp_agents):
+                    continue
+                m = get_method(name)
                 episodes = opts.cq_episodes if m.prelearns else opts.baseline_episodes
-                params = Params(episodes=episodes)
+                params = Params(episodes=episodes, prelearn=Prelearn(episodes=pre_eps))
+                if mlp:
+                    from deepcq import neural
+
+                    cfg = neural.MLPConfig(num_threads=1)
+                    if nets is None and m.prelearns:  # Q_k networks prelearned once, shared by the methods
+                        t1 = time.perf_counter()
+                        nets = neural.prelearned_nets(game, params, cfg, opts.seed)
+                        nets_s = time.perf_counter() - t1
                 tails, truncs, augs, wall = [], [], [], 0.0
                 for trial in range(opts.trials):
-                    if m.prelearns:
+                    if mlp:
+                        res = neural.run_trial(game, m, params, opts.seed + trial, cfg, pre=pre,
+                                               nets=nets if m.prelearns else None)
+                    elif m.prelearns:
                         res = run_cq(game, m, params, pre, opts.seed + trial)
                     else:
                         res = run_baseline(game, m, params, opts.seed + trial)
@@ -525,10 +565,11 @@ def learning(opts) -> list[dict]:
                     augs.append(int(res.augmented[-1].sum()))
                     wall += res.wall_s
                 tail = np.concatenate(tails).astype(float)
+                prelearn_s = (pre_s + (nets_s if mlp else 0.0)) if m.prelearns else 0.0
                 rec = {"size": size, "n_agents": n, "cells": game.n_cells, "goal_mode": opts.goal_mode,
-                       "method": meth, "backend": "tabular", "trials": opts.trials, "episodes": episodes,
-                       "prelearn_episodes": pre_eps if m.prelearns else 0,
-                       "prelearn_s": pre_s if m.prelearns else 0.0, "steps_mean": float(tail.mean()),
+                       "method": name, "backend": "mlp" if mlp else "tabular", "trials": opts.trials,
+                       "episodes": episodes, "prelearn_episodes": pre_eps if m.prelearns else 0,
+                       "prelearn_s": prelearn_s, "steps_mean": float(tail.mean()),
                        "steps_std": float(tail.std(ddof=1)) if len(tail) > 1 else 0.0,
                        "finished_share": float(1 - np.concatenate(truncs).mean()), "optimum": best,
                        "optimum_kind": kind, "ratio_to_optimum": float(tail.mean() / best),
@@ -540,7 +581,8 @@ def learning(opts) -> list[dict]:
 
 
 def _learn_row(r: dict) -> str:
-    return (f"| {r['size']} | {r['n_agents']} | {r['cells']} | {r['method']} | {r['steps_mean']:.1f} ± {r['steps_std']:.1f} | "
+    name = r["method"] + (" (mlp)" if r.get("backend") == "mlp" else "")
+    return (f"| {r['size']} | {r['n_agents']} | {r['cells']} | {name} | {r['steps_mean']:.1f} ± {r['steps_std']:.1f} | "
             f"{r['finished_share']:.2f} | {r['optimum']} ({r['optimum_kind']}) | {r['ratio_to_optimum']:.2f} | "
             f"{r['augmented_pairs_all_agents']:.0f} | {r['learn_s'] + r['prelearn_s']:.1f} |")
 
@@ -557,7 +599,9 @@ def learning_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--sizes", nargs="+", type=int, default=list(LEARN_SIZES))
     ap.add_argument("--agents", nargs="+", type=int, default=list(LEARN_AGENTS))
-    ap.add_argument("--methods", nargs="+", default=list(LEARN_METHODS))
+    ap.add_argument("--methods", nargs="+", default=list(LEARN_METHODS), help="NAME or NAME-mlp")
+    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(LEARN_MLP_SIZES), help="sizes for NAME-mlp")
+    ap.add_argument("--mlp-agents", nargs="+", type=int, default=list(LEARN_MLP_AGENTS), help="agents for NAME-mlp")
     ap.add_argument("--goal-mode", default="swap", choices=("swap", "shared"))
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("--cq-episodes", type=int, default=2000)
@@ -570,7 +614,7 @@ def learning_main(argv: list[str]) -> list[dict]:
     try:
         opts.prelearn_episodes = {int(a): int(b) for a, b in (s.split(":") for s in opts.prelearn)}
         for m in opts.methods:
-            get_method(m)
+            get_method(m.removesuffix("-mlp"))
     except ValueError as exc:
         ap.error(str(exc))
     t0 = time.perf_counter()

@@ -168,11 +168,18 @@ def test_progress_and_budget(short):
     assert len(r.steps) == 12 and sum(seen) == 12
 
 
+def test_learns_tunnel_to_goal_short(tunnel):
+    # default suite (~20 s). Measured (seed 0, prelearning 1,000 episodes, 300 episodes): gpcqwu's means per
+    # 100 episodes 16.4, 27.2, 21.3 (optimum 11; the untrained networks never finish: capped at 10,000 steps)
+    game, params, pre = tunnel
+    r = run_trial(game, get_method("gpcqwu"), params, 0, MLPConfig(prelearn_episodes=1000), pre=pre, episodes=300)
+    assert not r.truncated.any()
+    assert r.steps[-100:].mean() <= 30.0
+
+
 @pytest.mark.slow
 def test_learns_tunnel_to_goal(tunnel):
-    # slow (~3 min). Measured before the last speed changes (train_every 4, prelearn 2000 episodes, seed 0):
-    # gpcq last-100 mean 12.0 steps after 2000 episodes (tabular ~11, optimum 9); with train_every 8, 25.4 after
-    # 1000.  A short version (prelearn 300, 300 episodes) does NOT learn (93% truncated): Q_k is too poor.
+    # slow (~2 min): gpcq after 2,000 prelearning and 2,000 multi-agent episodes (tabular ~11, optimum 11)
     game, params, pre = tunnel
     r = run_trial(game, get_method("gpcq"), params, 0, MLPConfig(prelearn_episodes=2000), pre=pre, episodes=2000)
     assert r.truncated[-100:].mean() < 0.05

@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from deepcq import figures
 from deepcq import io as dio
 from deepcq.claims import MIN_STEPS, thesis_tables
-from deepcq.reproduce import GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done
+from deepcq.reproduce import GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, parse_grid_args
 
 ROOT = Path(__file__).resolve().parents[1]
 BACKENDS = ("tabular", "mlp")
@@ -73,28 +74,6 @@ def trial_curves(d: Path, block: int = 100) -> np.ndarray:
     return np.array(rows)
 
 
-def figure(path: Path, curves: dict, title: str, min_steps: float | None, block: int = 100) -> None:
-    """Both backends' learning curves: the mean over trials and a 10-90 percentile band."""
-    from deepcq.figures import plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
-    for (label, c), colour in zip(curves.items(), ("tab:blue", "tab:orange")):
-        x = (np.arange(c.shape[1]) + 1) * block
-        ax.plot(x, c.mean(axis=0), color=colour, lw=1.3, label=f"{label} ({len(c)} trials)")
-        if len(c) > 1:
-            ax.fill_between(x, np.percentile(c, 10, axis=0), np.percentile(c, 90, axis=0), color=colour, alpha=0.2)
-    if min_steps:
-        ax.axhline(min_steps, color="black", ls=":", lw=1, label=f"minimum {min_steps}")
-    ax.set_yscale("log")
-    ax.set_xlabel("episode")
-    ax.set_ylabel(f"mean steps per {block} episodes")
-    ax.set_title(title)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def thesis_steps(method: str, game: str):
     t = thesis_tables()
     table = t["table_5_2_pursuit_steps"] if game.startswith("pursuit") else t["table_5_3_maze_steps"]
@@ -138,8 +117,10 @@ def write_docs(args: dict) -> Path:
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {within} | {mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} |")
         name = f"compare_{game}_{method}.png"
-        figure(docs / "figures" / name, {"tabular": trial_curves(tab_dir), "mlp": trial_curves(path.parent)},
-               f"{method} on {game}: tabular and mlp", MIN_STEPS.get(game))
+        curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
+                                                            ("mlp", trial_curves(path.parent)))}
+        figures.learning_curves(docs / "figures" / name, curves, f"{method} on {game}: tabular and mlp",
+                                MIN_STEPS.get(game))
         figs.append((game, method, name))
     lines += ["", "## Learning curves", ""]
     for game, method, name in figs:
@@ -163,38 +144,13 @@ def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: in
 
 
 def parse_args(argv: list[str]) -> dict:
-    opts = {"methods": "gpcq,gpcqwu", "games": ",".join(MAZES[:2]), "trials": "3", "jobs": "2",
-            "tabular_from": str(ROOT / "outputs" / "thesis"), "out": str(ROOT / "outputs" / "compare"),
-            "docs": str(ROOT / "docs"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}
-    extra = []
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep:
-            raise ValueError(f"argument {arg!r} is not key=value; allowed keys: {', '.join(opts)}, or any train.py override")
-        if key in opts:
-            opts[key] = value
-        else:
-            extra.append(arg)
-    try:
-        trials, jobs, cap = int(opts["trials"]), int(opts["jobs"]), int(opts["pursuit_max_steps"])
-    except ValueError:
-        raise ValueError(f"trials, jobs and pursuit_max_steps must be integers, got trials={opts['trials']!r} "
-                         f"jobs={opts['jobs']!r} pursuit_max_steps={opts['pursuit_max_steps']!r}") from None
-    if trials < 1 or jobs < 1 or cap < 1:
-        raise ValueError(f"trials, jobs and pursuit_max_steps must be >= 1, got {trials}, {jobs}, {cap}")
-    from deepcq.methods import METHODS
-
-    games = [g for g in opts["games"].split(",") if g]
-    methods = [m for m in opts["methods"].split(",") if m]
-    for g in games:
-        if g not in GAMES:
-            raise ValueError(f"unknown game {g!r}; allowed: {', '.join(GAMES)}")
-    for m in methods:
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
-    return {"methods": methods, "games": games, "trials": trials, "jobs": jobs, "extra": extra,
-            "pursuit_max_steps": cap, "out": Path(opts["out"]), "docs": Path(opts["docs"]),
-            "tabular_from": Path(opts["tabular_from"]) if opts["tabular_from"] not in ("", "none") else None}
+    args = parse_grid_args(argv, {
+        "methods": "gpcq,gpcqwu", "games": ",".join(MAZES[:2]), "trials": "3", "jobs": "2",
+        "tabular_from": str(ROOT / "outputs" / "thesis"), "out": str(ROOT / "outputs" / "compare"),
+        "docs": str(ROOT / "docs"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)})
+    args["out"], args["docs"] = Path(args["out"]), Path(args["docs"])
+    args["tabular_from"] = Path(args["tabular_from"]) if args["tabular_from"] not in ("", "none") else None
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:

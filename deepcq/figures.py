@@ -47,10 +47,19 @@ def draw_maze(ax, game: Game, title: str = "") -> None:
 
 
 def learning_curves(path: Path, curves: dict, title: str, min_steps: float | None = None, block: int = 100) -> None:
-    """One line per method: mean steps per block of episodes, averaged over trials (log scale)."""
+    """One line per method: mean steps per block of episodes, averaged over trials (log scale).
+
+    A curve given as ``[trials, blocks]`` is drawn as its mean with a 10-90 percentile band over trials."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     for name, curve in curves.items():
-        x = (np.arange(len(curve)) + 1) * block
+        curve = np.asarray(curve, dtype=float)
+        x = (np.arange(curve.shape[-1]) + 1) * block
+        if curve.ndim == 2:
+            line = ax.plot(x, curve.mean(axis=0), label=name, lw=1.2)[0]
+            if len(curve) > 1:
+                ax.fill_between(x, np.percentile(curve, 10, axis=0), np.percentile(curve, 90, axis=0),
+                                color=line.get_color(), alpha=0.2)
+            continue
         ax.plot(x, curve, label=name, lw=1.2)
     if min_steps:
         ax.axhline(min_steps, color="black", ls=":", lw=1, label=f"minimum {min_steps}")

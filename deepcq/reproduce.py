@@ -89,10 +89,11 @@ def _cost(method: str, game: str) -> float:
     return 1
 
 
-def parse_args(argv: list[str]) -> dict:
-    opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(METHODS), "jobs": str(os.cpu_count() or 1),
-            "out": str(ROOT / "outputs" / "thesis"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}
-    extra = []
+def parse_grid_args(argv: list[str], defaults: dict) -> dict:
+    """``key=value`` arguments of the grid commands (reproduce, compare): the keys of ``defaults``
+    (``trials``, ``jobs``, ``pursuit_max_steps`` integers >= 1; ``games``, ``methods`` comma lists,
+    checked), every other ``key=value`` passed on as a train.py override (``extra``)."""
+    opts, extra = dict(defaults), []
     for arg in argv:
         key, sep, value = arg.partition("=")
         if not sep:
@@ -116,8 +117,16 @@ def parse_args(argv: list[str]) -> dict:
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
-    return {"trials": trials, "jobs": jobs, "games": games, "methods": methods, "out": Path(opts["out"]), "extra": extra,
+    return {**opts, "trials": trials, "jobs": jobs, "games": games, "methods": methods, "extra": extra,
             "pursuit_max_steps": cap}
+
+
+def parse_args(argv: list[str]) -> dict:
+    opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(METHODS), "jobs": str(os.cpu_count() or 1),
+            "out": str(ROOT / "outputs" / "thesis"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}
+    args = parse_grid_args(argv, opts)
+    args["out"] = Path(args["out"])
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,7 @@ TINY = ["episodes=200", "prelearn.episodes=300", "backend.prelearn_episodes=30",
 
 def test_compare_runs_both_backends_and_writes_figure_and_table(tmp_path, capsys):
     argv = ["methods=gpcq", "games=tunnel_to_goal", "trials=2", "jobs=1", "tabular_from=none",
-            f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", *TINY]
+            f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", f"cache_dir={tmp_path / 'cache'}", *TINY]
     assert compare.main(argv) == 0
     for backend in ("tabular", "mlp"):
         s = json.loads((tmp_path / "runs" / "tunnel_to_goal" / f"gpcq-{backend}-seed0" / "summary.json").read_text())
@@ -41,7 +41,7 @@ def test_tabular_side_read_from_a_complete_reproduction_cell(tmp_path):
 
 @pytest.mark.parametrize("arg, word", [("games=nope", "nope"), ("methods=dqn", "dqn"), ("trials=0", "trials"),
                                        ("jobs", "key=value"), ("backend.lr=-1", "lr")])
-def test_bad_arguments_one_line(arg, word, capsys):
-    assert compare.main([arg]) == 2
+def test_bad_arguments_one_line(arg, word, capsys, tmp_path):
+    assert compare.main([arg, f"out={tmp_path}", f"docs={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and word in err and "\n" not in err

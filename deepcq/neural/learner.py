@@ -386,6 +386,7 @@ class NeuralCQ:
                       for _ in range(n)]
         self.train_steps = 0
         self.seed = seed
+        self.q_stale = False
         self.refresh_q()
         # hard target updates: target values tabulated at each copy (Q_k at every state, Q_aug at every
         # open pair; pairs opened later get their copy value, which is what the target network outputs)
@@ -458,6 +459,7 @@ class NeuralCQ:
     def refresh_q(self) -> None:
         for k in range(self.n):
             self.q[k] = self.at_all_states(self.q_nets[k], k).cpu().numpy()
+        self.q_stale = False
 
     @torch.no_grad()
     def refresh_aug(self) -> None:
@@ -492,6 +494,8 @@ class NeuralCQ:
 
     def open_pair(self, k: int, s_k: int, s_l: int) -> None:
         """Open ``(s_k, s_l)`` of agent ``k`` by hand, as the detector would (for tests and tools)."""
+        if self.q_stale:  # Q_k trained since its values were cached: the copy must be of the current Q_k
+            self.refresh_q()
         if self.aug_row(k, s_k, s_l) < 0:
             if self.aug_used[0] + 1 > self.aug_q.shape[0] or 2 * (self.aug_used[0] + 1) > self.aug_keys.shape[0]:
                 self.grow_pairs()
@@ -564,6 +568,7 @@ class NeuralCQ:
                     y = (r[m] + self.params.gamma * (1.0 - term[m]) * nxt.double()).float()
                 pred = self.q_nets[k](self.own[k][s[m].long()]).gather(1, a[m].long()[:, None])[:, 0]
                 loss = loss + _loss(cfg, pred, y)
+                self.q_stale = True  # the acting cache of Q_k is refreshed after this step
         if count == 0:
             return False
         loss = loss / count

@@ -74,9 +74,8 @@ def trial_curves(d: Path, block: int = 100) -> np.ndarray:
     return np.array(rows)
 
 
-def thesis_steps(method: str, game: str):
-    t = thesis_tables()
-    table = t["table_5_2_pursuit_steps"] if game.startswith("pursuit") else t["table_5_3_maze_steps"]
+def thesis_steps(thesis: dict, method: str, game: str):
+    table = thesis["table_5_2_pursuit_steps"] if game.startswith("pursuit") else thesis["table_5_3_maze_steps"]
     return table.get(method, {}).get(game)
 
 
@@ -104,14 +103,14 @@ def write_docs(args: dict) -> Path:
     order = {g: i for i, g in enumerate(GAMES)}
     found = sorted((p for p in out.glob("*/*-mlp-seed0/summary.json") if p.parent.parent.name in order),
                    key=lambda p: (order[p.parent.parent.name], p.parent.name))
-    figs = []
+    figs, thesis = [], thesis_tables()
     for path in found:
         game, method = path.parent.parent.name, path.parent.name.split("-mlp-")[0]
         tab_dir = source_dir(args, method, game, "tabular")
         if not (tab_dir / "summary.json").exists():
             continue
         tab, mlp = json.loads((tab_dir / "summary.json").read_text()), json.loads(path.read_text())
-        t = thesis_steps(method, game)
+        t = thesis_steps(thesis, method, game)
         ratio = mlp["steps_mean"] / tab["steps_mean"]
         within = "yes" if abs(ratio - 1.0) <= WITHIN else "**no**"
         lines.append(
@@ -141,7 +140,7 @@ def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: in
     cfg = cell_config(method, game, trials, ["backend=mlp", *backend_overrides(extra, "mlp")], cap)
     g, m, params = check_config(cfg)
     if m.prelearns:
-        config = neural.MLPConfig(**{k: v for k, v in cfg["backend"].items() if k != "name"})
+        config = neural.MLPConfig.from_dict(cfg["backend"])
         neural.cached_prelearned_nets(g, params, config, cfg["seed"], Path(cfg["cache_dir"]))
     return game
 
@@ -180,8 +179,10 @@ def main(argv: list[str] | None = None) -> int:
                     todo.append((method, game, backend))
     print(f"{len(todo)} runs to do on {args['jobs']} jobs")
     t0 = time.perf_counter()
-    pre = sorted({(m, g) for m, g, b in todo if b == "mlp"}, key=lambda c: c[1])
-    first = {g: m for m, g in reversed(pre)}  # one prelearning per game, before the runs that share it
+    first = {}  # game -> a method needing its mlp prelearning: once per game, before the runs that share it
+    for m, g, b in todo:
+        if b == "mlp":
+            first.setdefault(g, m)
     for game in Parallel(n_jobs=args["jobs"], return_as="generator_unordered")(
             delayed(prelearn_game)(m, g, args["trials"], args["extra"], args["pursuit_max_steps"])
             for g, m in first.items()):

@@ -87,7 +87,7 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
         if backend == "mlp":
             from deepcq.neural.config import MLPConfig
 
-            MLPConfig(**{k: v for k, v in cfg["backend"].items() if k != "name"})  # one-line ValueError if bad
+            MLPConfig.from_dict(cfg["backend"])  # one-line ValueError if bad
         if backend == "tabular" and not method.prelearns:
             # JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
             check_memory(game, method.family, int(cfg.get("memory_limit", DEFAULT_MEMORY_LIMIT)))
@@ -235,7 +235,7 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
     if backend == "mlp":
         from deepcq import neural
 
-        neural_cfg = neural.MLPConfig(**{k: v for k, v in cfg["backend"].items() if k != "name"})
+        neural_cfg = neural.MLPConfig.from_dict(cfg["backend"])
     shared_pre = shared_nets = None
     if method.prelearns and not params.prelearn.per_trial and todo:
         shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)

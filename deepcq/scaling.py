@@ -23,7 +23,8 @@ converges to; real prelearning on 128 x 128 needs more than 3,000 episodes per a
 
 ``learning [--json PATH]``: steps to goal of independent, GPCQ and GPCQwU (tabular) with real
 prelearning on generated mazes, against the exact optimum (:func:`deepcq.envs.solve.min_joint_steps`)
-where the joint search fits, else the lower bound (longest single-agent shortest path).
+where the joint search fits, else the lower bound (longest single-agent shortest path).  Methods
+named ``NAME-mlp`` (``--methods gpcq-mlp``) run the mlp backend, at ``--mlp-sizes`` and ``--mlp-agents`` only.
 """
 
 from __future__ import annotations
@@ -514,8 +515,8 @@ def tables_main(argv: list[str]) -> None:
 
 LEARN_SIZES = (16, 32, 64)
 LEARN_AGENTS = (2, 4)
-LEARN_METHODS = ("independent", "gpcq", "gpcqwu", "gpcq-mlp", "gpcqwu-mlp")
-LEARN_MLP_SIZES = (16,)  # neural prelearning with epsilon 0.8 is a random walk: 32 x 32 costs minutes per agent
+LEARN_METHODS = ("independent", "gpcq", "gpcqwu")  # NAME-mlp (e.g. gpcq-mlp) adds the mlp backend
+LEARN_MLP_SIZES = (8,)  # neural prelearning with epsilon 0.8 is a random walk: larger mazes cost minutes per agent
 LEARN_MLP_AGENTS = (2,)
 
 

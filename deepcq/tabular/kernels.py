@@ -9,9 +9,8 @@ mid-episode when a sparse table needs to grow and be called again to continue.
 Speed: every loop is a thin wrapper that allocates its work arrays and calls the loop proper,
 compiled with ``_nrt=False`` (no reference counting) and with the helpers inlined
 (``inline="always"``).  With numba's reference counting each array view and each call paid atomic
-increments and decrements, which took about two thirds of the time of a joint step; without them a
-deadlocked GCQ episode runs about four times faster, with bit-identical results
-(``python -m deepcq.bench`` measures it).
+increments and decrements, which took about two thirds of the time of a joint step; without them
+the loops run several times faster with bit-identical results (figures in docs/learners.md).
 """
 
 from __future__ import annotations

@@ -206,11 +206,14 @@ def _python_worker(spec_path: str) -> None:
 
 
 #: backend name -> function(games, methods, options) -> records
+WARMUP_EPISODES = 5  # untimed episodes before each mlp measurement
+
+
 def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespace) -> list[dict]:
     """The neural backend: multi-agent phase (after neural prelearning, timed apart) on one thread."""
     import torch
 
-    from deepcq.neural import MLPConfig, build_cq, run_trial
+    from deepcq.neural import MLPConfig, build_cq, prelearned_nets, run_trial
 
     torch.set_num_threads(1)
     config = MLPConfig()
@@ -219,14 +222,21 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
     records = []
     for env, game in games.items():
         pre = prelearn(game, params.prelearn, opts.seed) if any(get_method(m).prelearns for m in methods) else None
+        nets = None
         for m in methods:
             method = get_method(m)
             if method.prelearns:
-                t0 = time.perf_counter()
-                learner, steps = build_cq(game, method, params, opts.seed, config, pre)
-                records.append(record(m, env, "mlp", "prelearn", int(steps.sum()), time.perf_counter() - t0))
-                res = learner.train(episodes)
+                if nets is None:  # prelearned once per game (as the runner does), timed apart
+                    t0 = time.perf_counter()
+                    nets = prelearned_nets(game, params, config, opts.seed)
+                    records.append(record(PRELEARN_METHOD, env, "mlp", "prelearn", int(nets.steps.sum()),
+                                          time.perf_counter() - t0))
+                # a short untimed run first: one-time costs (loading compiled loops, first calls into
+                # torch) are not part of the steady rate
+                build_cq(game, method, params, opts.seed, config, pre, nets)[0].train(WARMUP_EPISODES)
+                res = build_cq(game, method, params, opts.seed, config, pre, nets)[0].train(episodes)
             else:
+                run_trial(game, method, params, opts.seed, config, episodes=WARMUP_EPISODES)
                 res = run_trial(game, method, params, opts.seed, config, episodes=episodes)
             records.append(record(m, env, "mlp", "multi", res.agent_steps, res.wall_s))
     return records

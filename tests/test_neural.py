@@ -113,7 +113,7 @@ def test_pessimistic_target_uses_augmented_network_exactly_when_it_should(short)
         b = torch.tensor([[0, 4, 9, 1, -1.0, 6, 9, 0],   # next pair augmented
                           [0, 4, 9, 1, -1.0, 6, 10, 0],  # next pair not augmented
                           [0, 4, 9, 1, -10.0, 6, 9, 1]], dtype=torch.float64)  # terminal
-        y, used = L.aug_targets(0, b)
+        y, used = L.aug_targets(b)
         q6 = _q_k(L, 0, 6).max().item()
         qa = L.q_aug(0, 6, 9).max().item()
         if name == "gpcq":
@@ -131,7 +131,7 @@ def test_soft_targets_agree_with_forward(short):
     L, _ = build_cq(game, get_method("gpcq"), params, 0, MLPConfig(**FAST, target_update="soft"), pre=pre)
     L.open_pair(0, 4, 9)
     b = torch.tensor([[0, 2, 9, 1, -1.0, 4, 9, 0]], dtype=torch.float64)
-    y, used = L.aug_targets(0, b)
+    y, used = L.aug_targets(b)
     assert bool(used[0]) and y[0].item() == pytest.approx(-1.0 + _q_k(L, 0, 4).max().item(), abs=1e-4)
 
 

@@ -20,7 +20,7 @@ target_period: 100
 tau: 0.01
 prelearn_episodes: null     # null: prelearn.episodes (the thesis: 10,000)
 prelearn_train_every: 16
-wu_prelearned_replay: true
+wu_prelearned_share: 0.5    # wU: share of each Q_k minibatch from the prelearning transitions
 lazy_cache_above: 1024
 device: cpu
 num_threads: 0

@@ -50,14 +50,14 @@ def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) ->
 def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
                            cache_dir: Path | None) -> PrelearnedNets:
     """:func:`prelearned_nets`, cached on disk (``.pt``, loaded with ``weights_only=True``) under a key of
-    the game, the prelearning parameters, every mlp setting and the seed; shared by the trials of a run
+    the game, the prelearning parameters, the mlp settings prelearning uses and the seed; shared by the trials of a run
     and by the methods on a game, as the tabular prelearning is."""
     if cache_dir is None:
         return prelearned_nets(game, params, config, seed)
     from deepcq import io as dio
     from deepcq.run import game_digest
 
-    h = hashlib.sha256((game_digest(game, params.prelearn, seed) + repr(dataclasses.astuple(config))).encode())
+    h = hashlib.sha256((game_digest(game, params.prelearn, seed) + repr(config.prelearning_fields())).encode())
     path = Path(cache_dir) / f"{game.name}-mlp-{h.hexdigest()[:20]}.pt"
     if path.exists():
         saved = torch.load(path, weights_only=True)

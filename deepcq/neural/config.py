@@ -10,6 +10,8 @@ LOSSES = ("mse", "huber")
 TARGET_UPDATES = ("hard", "soft")
 OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
+#: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``)
+MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +38,7 @@ class MLPConfig:
     tau: float = 0.01  # soft target update rate
     prelearn_episodes: int | None = None  # neural prelearning episodes of Q_k; None = params.prelearn.episodes (thesis: 10,000)
     prelearn_train_every: int = 16  # single-agent steps between training steps in prelearning
-    wu_prelearned_replay: bool = True  # wU: Q_k's replay starts with its prelearning transitions
+    wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
     lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
     device: str = "cpu"
     num_threads: int = 0  # torch.set_num_threads when > 0
@@ -75,11 +77,18 @@ class MLPConfig:
         v = self.prelearn_episodes
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
             bad("prelearn_episodes", "an integer >= 0 or null")
+        v = self.wu_prelearned_share
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+            bad("wu_prelearned_share", "a number in [0, 1]")
         for name in ("zero_head", "deterministic"):
             if not isinstance(getattr(self, name), bool):
                 bad(name, "true or false")
         if self.buffer_size < self.batch_size:
             raise ValueError(f"mlp.buffer_size ({self.buffer_size}) must be >= mlp.batch_size ({self.batch_size})")
+
+    def prelearning_fields(self) -> tuple:
+        """The settings neural prelearning depends on (its cache key): all but the multi-agent-phase ones."""
+        return tuple((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in MULTI_AGENT_ONLY)
 
     @classmethod
     def from_dict(cls, d: dict) -> "MLPConfig":

@@ -44,9 +44,9 @@ def aug_row(aug_keys, aug_rows, k, sk, sl, n_states):
 
 @njit(cache=True)
 def aug_rows_of(aug_keys, aug_rows, k, sk, sl, n_states, out):
-    """``out[i]`` = row of pair ``(sk[i], sl[i])`` of agent ``k``, or -1 (batched lookups for training)."""
+    """``out[i]`` = row of pair ``(sk[i], sl[i])`` of agent ``k[i]``, or -1 (batched lookups for training)."""
     for i in range(sk.shape[0]):
-        out[i] = sparse.lookup(aug_keys, aug_rows, aug_key(k, sk[i], sl[i], n_states))
+        out[i] = sparse.lookup(aug_keys, aug_rows, aug_key(k[i], sk[i], sl[i], n_states))
 
 
 @njit(cache=True)

@@ -9,6 +9,7 @@ the set of augmented pairs, all keyed on grid states exactly as in the tabular b
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 
 import numpy as np
@@ -47,7 +48,8 @@ class Replay:
     """A torchrl ReplayBuffer over a LazyTensorStorage; transitions are rows of one ``tr`` tensor."""
 
     def __init__(self, cfg: MLPConfig, device):
-        self.rb = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size)
+        self.rb = ReplayBuffer(storage=LazyTensorStorage(cfg.buffer_size, device=device))
+        self.batch_size = cfg.batch_size
         self.device = device
         self.size = 0
         self.capacity = cfg.buffer_size
@@ -70,8 +72,8 @@ class Replay:
             self.size = min(self.capacity, self.size + len(rows))
             self.staged, self.n_staged = [], 0
 
-    def sample(self) -> torch.Tensor:
-        return self.rb.sample()["tr"].to(self.device)
+    def sample(self, batch_size: int | None = None) -> torch.Tensor:
+        return self.rb.sample(batch_size or self.batch_size)["tr"].to(self.device)
 
     def contents(self) -> torch.Tensor:
         """Every stored transition (in storage order), ``[len, columns]`` on the CPU."""
@@ -158,7 +160,7 @@ class DQN:
         for p in self.targets.parameters():
             p.requires_grad_(False)
         params = list(self.nets.parameters())
-        self.opt = torch.optim.Adam(params, lr=cfg.lr, foreach=True)
+        self.opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)
         self.sync = TargetSync(cfg, params, list(self.targets.parameters()))
         self.replay = Replay(cfg, device)
         self.q = np.zeros((n_tables, self.n_codes, n_out), np.float32)
@@ -271,7 +273,7 @@ def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch
     n = game.n_agents
     runs = [0] if game.kind == "pursuit" else list(range(n))
     nets, steps, replays = [], [], []
-    pcfg = MLPConfig(**{**_asdict(cfg), "train_every": cfg.prelearn_train_every})
+    pcfg = dataclasses.replace(cfg, train_every=cfg.prelearn_train_every)
     for k in runs:
         single = game.single_agent(k)
         dqn = DQN(single, 0, pcfg, p.gamma, p.epsilon, device, own, agents=[k])
@@ -290,14 +292,21 @@ def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch
     return nets, np.stack(steps), replays
 
 
-def _asdict(cfg: MLPConfig) -> dict:
-    import dataclasses
-
-    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-
-
 # ---------------------------------------------------------------------------------------------
 # The CQ family
+
+
+@dataclasses.dataclass
+class Pairs:
+    """Open pairs sorted by agent: agent, s_k, s_l and table row of each (tensors; rows also as numpy)
+    and the number of pairs of each agent."""
+
+    agent: torch.Tensor
+    sk: torch.Tensor
+    sl: torch.Tensor
+    rows: torch.Tensor
+    rows_np: np.ndarray
+    counts: list[int]
 
 
 class NeuralCQ:
@@ -341,7 +350,7 @@ class NeuralCQ:
                 p.requires_grad_(False)
         dense = list(self.aug_nets.parameters()) + (list(self.q_nets.parameters()) if wu else [])
         self.dense_params = dense
-        self.opt = torch.optim.Adam(dense, lr=cfg.lr, foreach=True)
+        self.opt = torch.optim.Adam(dense, lr=cfg.lr, fused=True)
         self.sparse_opt = (torch.optim.SparseAdam([self.offsets.weight], lr=cfg.offset_lr)
                            if cfg.aug_offset == "learned" else None)
         online = list(self.aug_nets.parameters()) + (list(self.q_nets.parameters()) if wu else [])
@@ -349,12 +358,19 @@ class NeuralCQ:
         self.sync = TargetSync(cfg, online + [self.offsets.weight.data], target + [self.off_target])
         self.replay_aug = Replay(cfg, device)
         self.replay_own = Replay(cfg, device)
-        if wu and cfg.wu_prelearned_replay and prelearn_replay:
-            # wU keeps training Q_k with DQN: its replay starts with the prelearning transitions (an
-            # equal share per agent), so that updates in the states met now do not undo Q_k elsewhere
+        # wU keeps training Q_k by DQN on the states met now; its shared hidden layers would then move
+        # Q_k everywhere else (forgetting the prelearned greedy paths). Q_k's replay starts with the
+        # prelearning transitions (an equal share per agent), which new ones replace first in first out,
+        # and a fixed share of every Q_k minibatch is drawn from a kept copy of them all run.
+        self.replay_pre = Replay(cfg, device)
+        if wu and cfg.wu_prelearned_share > 0 and prelearn_replay:
             share = cfg.buffer_size // n
-            self.replay_own.extend(torch.cat([r[:share] for r in prelearn_replay]).numpy())
-            self.replay_own.flush()
+            rows = torch.cat([r[:share] for r in prelearn_replay]).numpy()
+            for replay in (self.replay_own, self.replay_pre):
+                replay.extend(rows)
+                replay.flush()
+        n_pre = int(round(cfg.batch_size * cfg.wu_prelearned_share)) if len(self.replay_pre) else 0
+        self.own_split = (n_pre, cfg.batch_size - n_pre)
         # discrete state, as the tabular CQState (per-pair rows allocated on first use behind hash maps)
         self.q = np.zeros((n, S, 4), np.float32)
         self.er = np.ascontiguousarray(pre.er, dtype=np.float64)
@@ -382,8 +398,7 @@ class NeuralCQ:
         self.n_tr_own = np.zeros(1, np.int64)
         self.t_crit = t_threshold(params.window, params.p_th)
         self.synced = 0  # aug rows whose offsets are set
-        self.pairs = [(torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long), np.zeros(0, np.int64))
-                      for _ in range(n)]
+        self.open_pairs = self.sorted_pairs(np.zeros(0, np.int64))  # every open pair, sorted by agent
         self.train_steps = 0
         self.seed = seed
         self.q_stale = False
@@ -425,12 +440,23 @@ class NeuralCQ:
         """Row of the open pair ``(s_k, s_l)`` of agent ``k``, or -1."""
         return int(kernels.aug_row(self.aug_keys, self.aug_rows, k, s_k, s_l, self.S))
 
-    def rows_of(self, k: int, sk: torch.Tensor, sl: torch.Tensor) -> torch.Tensor:
-        """Rows of agent ``k``'s pairs ``(sk[i], sl[i])`` (-1 where not open), on the learner's device."""
+    def rows_of(self, agent: torch.Tensor, sk: torch.Tensor, sl: torch.Tensor) -> torch.Tensor:
+        """Rows of the pairs ``(sk[i], sl[i])`` of agents ``agent[i]`` (-1 where not open), on the learner's device."""
         out = np.empty(len(sk), np.int64)
-        kernels.aug_rows_of(self.aug_keys, self.aug_rows, k, sk.cpu().numpy().astype(np.int64),
-                            sl.cpu().numpy().astype(np.int64), self.S, out)
+        host = lambda t: t.cpu().numpy().astype(np.int64)
+        kernels.aug_rows_of(self.aug_keys, self.aug_rows, host(agent), host(sk), host(sl), self.S, out)
         return torch.from_numpy(out).to(self.device)
+
+    def by_agent(self, b: torch.Tensor) -> tuple[torch.Tensor, list[int]]:
+        """Transitions ``b`` (agent in column 0) sorted by agent, stably, and each agent's row count: every
+        network then runs once on its agent's contiguous block (:meth:`per_agent`)."""
+        agent = b[:, 0].long()
+        return b[torch.argsort(agent, stable=True)], torch.bincount(agent, minlength=self.n).tolist()
+
+    @staticmethod
+    def per_agent(nets: nn.ModuleList, x: torch.Tensor, counts: list[int]) -> torch.Tensor:
+        """``nets[k]`` on agent k's block of ``x`` (rows sorted by agent, ``counts`` rows each)."""
+        return torch.cat([nets[k](xk) for k, xk in enumerate(x.split(counts)) if counts[k]])
 
     def at_all_states(self, net: nn.Module, k: int) -> torch.Tensor:
         """``net`` (agent k's ``Q_k`` or its target) at every local state, in blocks of ``STATE_BLOCK``
@@ -442,18 +468,28 @@ class NeuralCQ:
     def tabulate_targets(self) -> None:
         for k in range(self.n):
             self.q_tgt_tab[k] = self.at_all_states(self.q_targets[k], k)
-            sk, sl, rows = self.pairs[k]
-            if len(rows):
-                r = torch.as_tensor(rows, device=self.device)
-                self.aug_tgt_tab[r] = self.aug_values(k, sk, sl, r, target=True)
+        p = self.open_pairs
+        if len(p.rows):
+            self.aug_tgt_tab[p.rows] = self.pair_values(p.agent, p.sk, p.sl, p.rows, p.counts, target=True)
 
     # -- values -------------------------------------------------------------------------------
-    def aug_values(self, k: int, sk: torch.Tensor, sl: torch.Tensor, rows: torch.Tensor, target: bool = False):
-        """``Q_aug_k(s_k, s_l, .)`` for pairs with offset rows ``rows``."""
-        x = torch.cat([self.own[k][sk], self.other[sl]], dim=-1)
-        if target:
-            return self.aug_targets_net[k](x) + self.off_target[rows]
-        return self.aug_nets[k](x) + self.offsets(rows)
+    def sorted_pairs(self, rows: np.ndarray) -> "Pairs":
+        """The pairs at table ``rows`` sorted by agent (stably), as tensors, with each agent's count."""
+        rows = rows[np.argsort(self.aug_meta[rows, 0], kind="stable")]
+        meta = self.aug_meta[rows]
+        t = lambda v: torch.as_tensor(v, device=self.device)
+        return Pairs(t(meta[:, 0]), t(meta[:, 1]), t(meta[:, 2]), t(rows), rows,
+                     np.bincount(meta[:, 0], minlength=self.n).tolist())
+
+    def trunk_values(self, agent, sk, sl, counts: list[int], target: bool = False) -> torch.Tensor:
+        """``B_k(s_k, s_l, .)`` of the pairs ``(agent, sk, sl)`` (sorted by agent, ``counts`` per agent)."""
+        x = torch.cat([self.own[agent, sk], self.other[sl]], dim=-1)
+        return self.per_agent(self.aug_targets_net if target else self.aug_nets, x, counts)
+
+    def pair_values(self, agent, sk, sl, rows, counts: list[int], target: bool = False) -> torch.Tensor:
+        """``Q_aug_k(s_k, s_l, .)`` = trunk + offset, for pairs with offset ``rows`` (sorted by agent)."""
+        off = self.off_target[rows] if target else self.offsets(rows)
+        return self.trunk_values(agent, sk, sl, counts, target) + off
 
     @torch.no_grad()
     def refresh_q(self) -> None:
@@ -463,10 +499,9 @@ class NeuralCQ:
 
     @torch.no_grad()
     def refresh_aug(self) -> None:
-        for k, (sk, sl, rows) in enumerate(self.pairs):
-            if len(rows):
-                r = torch.as_tensor(rows, device=self.device)
-                self.aug_q[rows] = self.aug_values(k, sk, sl, r).cpu().numpy()
+        p = self.open_pairs
+        if len(p.rows):
+            self.aug_q[p.rows_np] = self.pair_values(p.agent, p.sk, p.sl, p.rows, p.counts).cpu().numpy()
 
     @torch.no_grad()
     def sync_opened(self) -> None:
@@ -474,23 +509,13 @@ class NeuralCQ:
         used = int(self.aug_used[0])
         if used == self.synced:
             return
-        rows = np.arange(self.synced, used)
-        meta = self.aug_meta[rows]
-        for k in np.unique(meta[:, 0]):
-            sel = rows[meta[:, 0] == k]
-            sk = torch.as_tensor(self.aug_meta[sel, 1], device=self.device)
-            sl = torch.as_tensor(self.aug_meta[sel, 2], device=self.device)
-            r = torch.as_tensor(sel, device=self.device)
-            want = torch.as_tensor(self.aug_q[sel], device=self.device)
-            x = torch.cat([self.own[k][sk], self.other[sl]], dim=-1)
-            self.offsets.weight[r] = want - self.aug_nets[k](x)
-            self.off_target[r] = want - self.aug_targets_net[k](x)
-            self.aug_tgt_tab[r] = want
+        new = self.sorted_pairs(np.arange(self.synced, used))
+        want = torch.as_tensor(self.aug_q[new.rows_np], device=self.device)
+        self.offsets.weight[new.rows] = want - self.trunk_values(new.agent, new.sk, new.sl, new.counts)
+        self.off_target[new.rows] = want - self.trunk_values(new.agent, new.sk, new.sl, new.counts, target=True)
+        self.aug_tgt_tab[new.rows] = want
         self.synced = used
-        for k in range(self.n):
-            sel = np.nonzero(self.aug_meta[:used, 0] == k)[0]
-            self.pairs[k] = (torch.as_tensor(self.aug_meta[sel, 1], device=self.device),
-                             torch.as_tensor(self.aug_meta[sel, 2], device=self.device), sel)
+        self.open_pairs = self.sorted_pairs(np.arange(used))
 
     def open_pair(self, k: int, s_k: int, s_l: int) -> None:
         """Open ``(s_k, s_l)`` of agent ``k`` by hand, as the detector would (for tests and tools)."""
@@ -510,65 +535,69 @@ class NeuralCQ:
         if row < 0:
             return None
         t = lambda v: torch.tensor([v], device=self.device)
-        return self.aug_values(k, t(s_k), t(s_l), t(row))[0]
+        return self.pair_values(t(k), t(s_k), t(s_l), t(row), [int(i == k) for i in range(self.n)])[0]
 
     # -- targets and training -----------------------------------------------------------------
     @torch.no_grad()
-    def aug_targets(self, k: int, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """TD targets of agent ``k``'s augmented transitions ``b`` (columns :data:`kernels.AUG_COLS`) and
-        the mask of those bootstrapped from ``Q_aug`` (P on, next pair augmented, not terminal)."""
-        _, _, _, _, r, s2, sl2, term = b.unbind(1)
-        s2, sl2 = s2.long(), sl2.long()
-        nxt_rows = self.rows_of(k, s2, sl2)
+    def aug_targets(self, b: torch.Tensor, counts: list[int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """TD targets of augmented transitions ``b`` (columns :data:`kernels.AUG_COLS`, rows sorted by
+        agent, ``counts`` per agent) and the mask of those bootstrapped from ``Q_aug`` (P on, next pair
+        augmented, not terminal)."""
+        agent, _, _, _, r, s2, sl2, term = b.unbind(1)
+        agent, s2, sl2 = agent.long(), s2.long(), sl2.long()
+        counts = torch.bincount(agent, minlength=self.n).tolist() if counts is None else counts
+        nxt_rows = self.rows_of(agent, s2, sl2)
         hard = self.sync.hard
         if hard:
-            own_next = self.q_tgt_tab[k, s2].max(dim=1).values
+            own_next = self.q_tgt_tab[agent, s2].max(dim=1).values
         else:
-            own_next = self.q_targets[k](self.own[k][s2]).max(dim=1).values
+            own_next = self.per_agent(self.q_targets, self.own[agent, s2], counts).max(dim=1).values
         use_aug = (nxt_rows >= 0) & (term == 0) if self.method.pessimistic else torch.zeros_like(term, dtype=torch.bool)
         nxt = own_next
         if bool(use_aug.any()):
+            rows = nxt_rows.clamp(min=0)
             if hard:
-                aug_next = self.aug_tgt_tab[nxt_rows.clamp(min=0)].max(dim=1).values
+                aug_next = self.aug_tgt_tab[rows].max(dim=1).values
             else:
-                aug_next = self.aug_values(k, s2, sl2, nxt_rows.clamp(min=0), target=True).max(dim=1).values
+                aug_next = self.pair_values(agent, s2, sl2, rows, counts, target=True).max(dim=1).values
             nxt = torch.where(use_aug, aug_next, own_next)
         g = self.params.gamma
         return (r + g * (1.0 - term) * nxt.double()).float(), use_aug
+
+    def own_batch(self) -> torch.Tensor | None:
+        """wU: a minibatch of ``Q_k`` transitions, ``own_split`` rows from the kept prelearning transitions
+        and from ``replay_own``; None until the latter holds ``warmup`` rows."""
+        n_pre, n_new = self.own_split
+        if len(self.replay_own) < max(self.cfg.warmup, n_new):
+            return None
+        parts = ([self.replay_pre.sample(n_pre)] if n_pre else []) + ([self.replay_own.sample(n_new)] if n_new else [])
+        return torch.cat(parts)
 
     def train_step(self) -> bool:
         cfg = self.cfg
         loss, count = 0.0, 0
         if len(self.replay_aug) >= max(cfg.warmup, cfg.batch_size):
-            b = self.replay_aug.sample()
+            b, counts = self.by_agent(self.replay_aug.sample())
             count += len(b)
-            agent = b[:, 0]
-            for k in range(self.n):
-                bk = b[agent == k]
-                if not len(bk):
-                    continue
-                y, _ = self.aug_targets(k, bk)
-                sk, sl, a = bk[:, 1].long(), bk[:, 2].long(), bk[:, 3].long()
-                rows = self.rows_of(k, sk, sl)
-                pred = self.aug_values(k, sk, sl, rows).gather(1, a[:, None])[:, 0]
-                loss = loss + _loss(cfg, pred, y)
-        if self.method.update_unaugmented and len(self.replay_own) >= max(cfg.warmup, cfg.batch_size):
-            b = self.replay_own.sample()
+            y, _ = self.aug_targets(b, counts)
+            agent, sk, sl, a = (b[:, i].long() for i in range(4))
+            q = self.pair_values(agent, sk, sl, self.rows_of(agent, sk, sl), counts)
+            loss = loss + _loss(cfg, q.gather(1, a[:, None])[:, 0], y)
+        b = self.own_batch() if self.method.update_unaugmented else None
+        if b is not None:
+            b, counts = self.by_agent(b)
             count += len(b)
             agent, s, a, r, s2, term = b.unbind(1)
-            for k in range(self.n):
-                m = agent == k
-                if not bool(m.any()):
-                    continue
-                with torch.no_grad():
-                    if self.sync.hard:
-                        nxt = self.q_tgt_tab[k, s2[m].long()].max(dim=1).values
-                    else:
-                        nxt = self.q_targets[k](self.own[k][s2[m].long()]).max(dim=1).values
-                    y = (r[m] + self.params.gamma * (1.0 - term[m]) * nxt.double()).float()
-                pred = self.q_nets[k](self.own[k][s[m].long()]).gather(1, a[m].long()[:, None])[:, 0]
-                loss = loss + _loss(cfg, pred, y)
-                self.q_stale = True  # the acting cache of Q_k is refreshed after this step
+            agent, s, a, s2 = agent.long(), s.long(), a.long(), s2.long()
+            with torch.no_grad():
+                if self.sync.hard:
+                    nxt = self.q_tgt_tab[agent, s2].max(dim=1).values
+                else:
+                    nxt = self.per_agent(self.q_targets, self.own[agent, s2], counts).max(dim=1).values
+                y = (r + self.params.gamma * (1.0 - term) * nxt.double()).float()
+            pred = self.per_agent(self.q_nets, self.own[agent, s], counts).gather(1, a[:, None])[:, 0]
+            loss = loss + _loss(cfg, pred, y)
+            self.q_stale = True  # the acting cache of Q_k is refreshed after this step
         if count == 0:
             return False
         loss = loss / count
@@ -577,7 +606,7 @@ class NeuralCQ:
             self.sparse_opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(self.dense_params, cfg.grad_clip)
+            nn.utils.clip_grad_norm_(self.dense_params, cfg.grad_clip, foreach=True)
         self.opt.step()
         if self.sparse_opt is not None and self.offsets.weight.grad is not None:
             self.sparse_opt.step()

@@ -13,21 +13,32 @@ from deepcq.envs.game import Game
 _ACT = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
+#: up to this many states the identity matrix is kept and rows are gathered from it (one indexing op
+#: instead of one_hot + a float conversion); above it, rows are built on indexing
+EYE_MAX_STATES = 2048
+
+
 class OneHot:
-    """One-hot features built on indexing: ``OneHot(S)[idx] == torch.eye(S)[idx]`` without the
-    ``S x S`` matrix (memory linear in the states).  With ``n_agents``, ``[k]`` gives agent k's table,
-    shaped like ``eye.expand(n, S, S)``."""
+    """One-hot features: ``OneHot(S)[idx] == torch.eye(S)[idx]``, memory linear in the states for
+    large ``S`` (no ``S x S`` matrix above :data:`EYE_MAX_STATES`).  With ``n_agents``, ``[k]`` gives
+    agent k's table, shaped like ``eye.expand(n, S, S)`` (every agent shares one table)."""
 
     def __init__(self, n_states: int, device="cpu", n_agents: int | None = None):
         self.n_states, self.device, self.n_agents = n_states, torch.device(device), n_agents
         self.shape = (n_states, n_states) if n_agents is None else (n_agents, n_states, n_states)
+        self.eye = torch.eye(n_states, device=self.device) if n_states <= EYE_MAX_STATES else None
+        self.table = None if n_agents is None else OneHot(n_states, device)
 
     def __getitem__(self, idx):
+        if self.n_agents is not None and isinstance(idx, tuple):  # [agents, states]: the shared table's rows
+            return self.table[idx[1]]
         if self.n_agents is not None:
             if not -self.n_agents <= operator.index(idx) < self.n_agents:
                 raise IndexError(f"agent index {idx!r} out of range for {self.n_agents} agents")
-            return OneHot(self.n_states, self.device)
+            return self.table
         idx = torch.as_tensor(idx, device=self.device)
+        if self.eye is not None:
+            return self.eye[idx]
         return nn.functional.one_hot(idx.long(), self.n_states).to(torch.float32)
 
 

@@ -240,7 +240,7 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
     if method.prelearns and not params.prelearn.per_trial and todo:
         shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)
         if backend == "mlp":
-            shared_nets = neural.cached_prelearned_nets(game, params, neural_cfg, cfg["seed"], cache_dir)
+            shared_nets = neural.cached_prelearned_nets(game, params, neural_cfg, cfg["seed"], cache_dir, shared_pre)
     bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend} {game.name}", unit="ep",
                disable=not cfg.get("progress", True), leave=False)
     t0 = time.perf_counter()

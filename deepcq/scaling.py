@@ -227,35 +227,18 @@ def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) ->
                           f"action agrees in {err:.0%} of states), max_steps={opts.mlp_max_steps}")
 
 
-def fitted_nets(game: Game, pre: Prelearned, cfg, seed: int, steps: int, batch: int = 512):
+def fitted_nets(game: Game, pre: Prelearned, cfg, seed: int, steps: int):
     """``Q_k`` networks regressed on the tables ``pre.q`` (the mlp counterpart of giving the tabular
     learner the exact single-agent tables); returns them and the share of states where their greedy
     action is a greedy action of the table."""
     import torch
 
     from deepcq.neural import PrelearnedNets
-    from deepcq.neural.nets import features, make_mlp
+    from deepcq.neural.fit import fit_q_nets
 
     torch.manual_seed(seed)
-    own, _ = features(game, cfg.features)
-    S = game.n_states
-    nets, agree = [], []
-    for k in range(game.n_agents):
-        net = make_mlp(own.shape[2], 4, cfg)
-        target = torch.as_tensor(pre.q[k], dtype=torch.float32)
-        opt = torch.optim.Adam(net.parameters(), lr=1e-2)
-        for _ in range(steps):
-            idx = torch.randint(S, (min(batch, S),))
-            loss = torch.nn.functional.mse_loss(net(own[k][idx]), target[idx])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        with torch.no_grad():
-            q = torch.cat([net(own[k][torch.arange(i, min(i + 1024, S))]) for i in range(0, S, 1024)])
-            best = target.max(dim=1, keepdim=True).values
-            agree.append(float((target.gather(1, q.argmax(dim=1, keepdim=True)) == best).float().mean()))
-        nets.append({n: v.detach().clone() for n, v in net.state_dict().items()})
-    return PrelearnedNets(nets, np.zeros((game.n_agents, 0), np.int64), []), float(np.mean(agree))
+    nets, agree = fit_q_nets(game, pre.q, cfg, steps)
+    return PrelearnedNets(nets, np.zeros((game.n_agents, 0), np.int64), []), agree
 
 
 def _warm_up(opts) -> None:
@@ -547,10 +530,10 @@ def learning(opts) -> list[dict]:
                 if mlp:
                     from deepcq import neural
 
-                    cfg = neural.MLPConfig(num_threads=1)
+                    cfg = neural.MLPConfig(num_threads=1, prelearn_mode=opts.mlp_prelearn)
                     if nets is None and m.prelearns:  # Q_k networks prelearned once, shared by the methods
                         t1 = time.perf_counter()
-                        nets = neural.prelearned_nets(game, params, cfg, opts.seed)
+                        nets = neural.prelearned_nets(game, params, cfg, opts.seed, pre)
                         nets_s = time.perf_counter() - t1
                 tails, truncs, augs, wall = [], [], [], 0.0
                 for trial in range(opts.trials):
@@ -568,7 +551,7 @@ def learning(opts) -> list[dict]:
                 tail = np.concatenate(tails).astype(float)
                 prelearn_s = (pre_s + (nets_s if mlp else 0.0)) if m.prelearns else 0.0
                 rec = {"size": size, "n_agents": n, "cells": game.n_cells, "goal_mode": opts.goal_mode,
-                       "method": name, "backend": "mlp" if mlp else "tabular", "trials": opts.trials,
+                       "method": name, "backend": ("mlp" if opts.mlp_prelearn == "dqn" else "mlp-fit") if mlp else "tabular", "trials": opts.trials,
                        "episodes": episodes, "prelearn_episodes": pre_eps if m.prelearns else 0,
                        "prelearn_s": prelearn_s, "steps_mean": float(tail.mean()),
                        "steps_std": float(tail.std(ddof=1)) if len(tail) > 1 else 0.0,
@@ -582,7 +565,7 @@ def learning(opts) -> list[dict]:
 
 
 def _learn_row(r: dict) -> str:
-    name = r["method"] + (" (mlp)" if r.get("backend") == "mlp" else "")
+    name = r["method"] + ("" if r.get("backend", "tabular") == "tabular" else f" ({r['backend']})")
     return (f"| {r['size']} | {r['n_agents']} | {r['cells']} | {name} | {r['steps_mean']:.1f} ± {r['steps_std']:.1f} | "
             f"{r['finished_share']:.2f} | {r['optimum']} ({r['optimum_kind']}) | {r['ratio_to_optimum']:.2f} | "
             f"{r['augmented_pairs_all_agents']:.0f} | {r['learn_s'] + r['prelearn_s']:.1f} |")
@@ -603,6 +586,8 @@ def learning_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--methods", nargs="+", default=list(LEARN_METHODS), help="NAME or NAME-mlp")
     ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(LEARN_MLP_SIZES), help="sizes for NAME-mlp")
     ap.add_argument("--mlp-agents", nargs="+", type=int, default=list(LEARN_MLP_AGENTS), help="agents for NAME-mlp")
+    ap.add_argument("--mlp-prelearn", default="dqn", choices=("dqn", "fit"),
+                    help="mlp Q_k: DQN at the prelearning epsilon, or regressed on the tabular prelearned Q")
     ap.add_argument("--goal-mode", default="swap", choices=("swap", "shared"))
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("--cq-episodes", type=int, default=2000)

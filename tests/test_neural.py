@@ -10,7 +10,7 @@ import pytest
 import torch
 import yaml
 
-from deepcq.envs.game import maze_game
+from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.methods import get_method
 from deepcq.neural import MLPConfig, build_cq, run_trial
 from deepcq.params import Params, Prelearn
@@ -175,6 +175,45 @@ def test_learns_tunnel_to_goal_short(tunnel):
     r = run_trial(game, get_method("gpcqwu"), params, 0, MLPConfig(prelearn_episodes=1000), pre=pre, episodes=300)
     assert not r.truncated.any()
     assert r.steps[-100:].mean() <= 30.0
+    # wU trained Q_k on the multi-agent states only; with the kept share of prelearning transitions its
+    # greedy policy still reaches the goal from every cell (with wu_prelearned_share 0 it fails from 36 of
+    # the 50 agent-cells after these 300 episodes)
+    assert _greedy_failures(game, r.tables["q"].numpy()) == 0
+
+
+def _greedy_failures(game, q):
+    """Cells (summed over agents) from which following argmax ``q[k]`` alone does not reach agent k's goal."""
+    fails = 0
+    for k in range(game.n_agents):
+        for cell in range(game.n_cells):
+            s = cell
+            for _ in range(game.n_cells):
+                if s == game.goals[k]:
+                    break
+                s = game.nbr[s, int(np.argmax(q[k, s]))]
+            fails += int(s != game.goals[k])
+    return fails
+
+
+def test_fit_prelearning_regresses_the_table_and_reads_model_transitions(tunnel):
+    from deepcq.neural import prelearned_nets
+    from deepcq.neural.fit import model_transitions
+
+    game, params, pre = tunnel
+    nets = prelearned_nets(game, params, MLPConfig(prelearn_mode="fit", fit_steps=600), 0, pre=pre)
+    L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(prelearn_mode="fit", fit_steps=600), pre=pre,
+                    nets=nets)
+    assert np.abs(L.q - pre.q).mean() < 0.05  # the acting cache holds the fitted Q_k
+    assert _greedy_failures(game, L.q) == 0
+    rows = model_transitions(game, pre.er, pre.er_n)
+    for k, tr in enumerate(rows):
+        agent, s, a, r, s2, term = tr.numpy().T
+        s, a, s2 = s.astype(int), a.astype(int), s2.astype(int)
+        assert (agent == k).all() and len(tr) == int((pre.er_n[k] > 0).sum())
+        assert (s2 == game.nbr[s, a]).all() and np.array_equal(term == 1, s2 == game.goals[k])
+        assert np.array_equal(r, pre.er[k, s, a])
+    assert len(L.replay_pre) == sum(len(t) for t in rows) and L.own_split == (32, 32)
+    assert model_transitions(pursuit_game(1), pre.er, pre.er_n) == []
 
 
 @pytest.mark.slow
@@ -189,7 +228,8 @@ def test_learns_tunnel_to_goal(tunnel):
 def test_config_rejects_bad_values():
     for bad in (dict(features="pixels"), dict(hidden=[]), dict(hidden=[64, 0]), dict(lr=0.0), dict(batch_size=0),
                 dict(train_every=1.5), dict(target_update="polyak"), dict(device="tpu"), dict(tau=2.0),
-                dict(warmup=-1), dict(zero_head="yes"), dict(buffer_size=8, batch_size=64), dict(colour="red")):
+                dict(warmup=-1), dict(zero_head="yes"), dict(buffer_size=8, batch_size=64), dict(colour="red"),
+                dict(wu_prelearned_share=1.5), dict(prelearn_mode="exact"), dict(fit_steps=0), dict(fit_lr=0.0)):
         with pytest.raises(ValueError) as e:
             MLPConfig(**bad)
         assert "\n" not in str(e.value)
@@ -206,7 +246,7 @@ def test_yaml_lists_every_field_with_its_default():
 
 
 def test_onehot_features_without_a_states_squared_matrix():
-    from deepcq.neural.nets import OneHot, features
+    from deepcq.neural.nets import EYE_MAX_STATES, OneHot, features
 
     game = maze_game("tunnel_to_goal")
     own, other = features(game, "onehot")
@@ -218,3 +258,8 @@ def test_onehot_features_without_a_states_squared_matrix():
     assert own[0][idx].dtype == torch.float32
     with pytest.raises(IndexError):
         own[n]
+    agents = torch.tensor([1, 0, 1, 0])
+    assert torch.equal(own[agents, idx], eye[idx])  # [agents, states]: every agent's rows are the same
+    big = OneHot(EYE_MAX_STATES + 1)
+    assert big.eye is None and torch.equal(big[torch.tensor([0, EYE_MAX_STATES])].argmax(dim=1),
+                                           torch.tensor([0, EYE_MAX_STATES]))

@@ -32,14 +32,23 @@ class PrelearnedNets:
     replay: list[torch.Tensor]
 
 
-def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) -> PrelearnedNets:
-    """Every agent's ``Q_k`` prelearned by DQN at the prelearning epsilon (BEHAVIOUR.md 4)."""
+def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
+                    pre: Prelearned | None = None) -> PrelearnedNets:
+    """Every agent's ``Q_k``: by DQN at the prelearning epsilon (BEHAVIOUR.md 4; ``prelearn_mode: dqn``)
+    or regressed on the tabular prelearned table ``pre.q`` (``fit``; ``pre`` is prelearned with ``seed``
+    when not given), whose replay is then the maze's model transitions (:mod:`deepcq.neural.fit`)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import prelearn_nets, setup_torch
     from deepcq.neural.nets import features
 
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)
+    if config.prelearn_mode == "fit":
+        from deepcq.neural.fit import fit_q_nets, model_transitions
+
+        pre = prelearn(game, params.prelearn, seed) if pre is None else pre
+        nets, _ = fit_q_nets(game, pre.q, config, config.fit_steps, device)
+        return PrelearnedNets(nets, np.asarray(pre.steps), model_transitions(game, pre.er, pre.er_n))
     own, _ = features(game, config.features, device)
     episodes = params.prelearn.episodes if config.prelearn_episodes is None else config.prelearn_episodes
     nets, steps, replay = prelearn_nets(game, params, config, device, own, episodes)
@@ -48,12 +57,12 @@ def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int) ->
 
 
 def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
-                           cache_dir: Path | None) -> PrelearnedNets:
+                           cache_dir: Path | None, pre: Prelearned | None = None) -> PrelearnedNets:
     """:func:`prelearned_nets`, cached on disk (``.pt``, loaded with ``weights_only=True``) under a key of
     the game, the prelearning parameters, the mlp settings prelearning uses and the seed; shared by the trials of a run
     and by the methods on a game, as the tabular prelearning is."""
     if cache_dir is None:
-        return prelearned_nets(game, params, config, seed)
+        return prelearned_nets(game, params, config, seed, pre)
     from deepcq import io as dio
     from deepcq.run import game_digest
 
@@ -62,7 +71,7 @@ def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: 
     if path.exists():
         saved = torch.load(path, weights_only=True)
         return PrelearnedNets(saved["nets"], saved["steps"].numpy(), saved["replay"])
-    result = prelearned_nets(game, params, config, seed)
+    result = prelearned_nets(game, params, config, seed, pre)
     dio.torch_save(path, {"nets": result.nets, "steps": torch.from_numpy(np.ascontiguousarray(result.steps)),
                           "replay": result.replay})
     return result
@@ -81,7 +90,7 @@ def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPC
 
     if pre is None:
         pre = prelearn(game, params.prelearn, seed)  # the expected-reward tables (discrete)
-    nets = prelearned_nets(game, params, config, seed) if nets is None else nets
+    nets = prelearned_nets(game, params, config, seed, pre) if nets is None else nets
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)
     own, _ = features(game, config.features, device)

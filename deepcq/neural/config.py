@@ -10,6 +10,7 @@ LOSSES = ("mse", "huber")
 TARGET_UPDATES = ("hard", "soft")
 OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
+PRELEARN_MODES = ("dqn", "fit")
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``)
 MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share")
 
@@ -38,6 +39,9 @@ class MLPConfig:
     tau: float = 0.01  # soft target update rate
     prelearn_episodes: int | None = None  # neural prelearning episodes of Q_k; None = params.prelearn.episodes (thesis: 10,000)
     prelearn_train_every: int = 16  # single-agent steps between training steps in prelearning
+    prelearn_mode: str = "dqn"  # dqn: Q_k by DQN at the prelearning epsilon (thesis); fit: regressed on the tabular prelearned Q
+    fit_steps: int = 2000  # prelearn_mode fit: Adam steps per Q_k (batches of 512 states)
+    fit_lr: float = 0.01  # prelearn_mode fit: Adam step size
     wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
     lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
     device: str = "cpu"
@@ -49,7 +53,8 @@ class MLPConfig:
             raise ValueError(f"mlp.{name} must be {allowed}, got {getattr(self, name)!r}")
 
         for name, allowed in (("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
-                              ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES)):
+                              ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
+                              ("prelearn_mode", PRELEARN_MODES)):
             if getattr(self, name) not in allowed:
                 bad(name, "one of " + ", ".join(allowed))
         hidden = self.hidden
@@ -59,14 +64,14 @@ class MLPConfig:
                 or not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden)):
             bad("hidden", "a non-empty list of positive integers")
         object.__setattr__(self, "hidden", tuple(hidden))
-        for name in ("lr", "offset_lr", "tau"):
+        for name in ("lr", "offset_lr", "tau", "fit_lr"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= (1.0 if name == "tau" else 10.0):
                 bad(name, "a number in (0, 1]" if name == "tau" else "a number in (0, 10]")
         if isinstance(self.grad_clip, bool) or not isinstance(self.grad_clip, (int, float)) or self.grad_clip < 0:
             bad("grad_clip", "a number >= 0")
         for name in ("batch_size", "train_every", "updates_per_train", "buffer_size", "target_period",
-                     "prelearn_train_every", "lazy_cache_above", "replay_flush"):
+                     "prelearn_train_every", "lazy_cache_above", "replay_flush", "fit_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 bad(name, "a positive integer")

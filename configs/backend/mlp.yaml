@@ -5,7 +5,7 @@ hidden: [64, 64]
 activation: relu
 zero_head: true
 lr: 0.001
-offset_lr: 0.05
+offset_lr: 0.005
 aug_offset: learned
 loss: mse
 grad_clip: 10.0

@@ -24,7 +24,7 @@ class MLPConfig:
     activation: str = "relu"
     zero_head: bool = True  # last layer starts at 0, so every Q-value starts at 0 (BEHAVIOUR.md 1)
     lr: float = 1e-3  # Adam, network weights
-    offset_lr: float = 0.05  # SparseAdam, per-pair offsets of the augmented network
+    offset_lr: float = 0.005  # SparseAdam, per-pair offsets of the augmented network (see docs/neural.md: 0.05 made greedy choices jitter)
     aug_offset: str = "learned"  # learned: per-pair residual trained with the network; fixed: only set at opening
     loss: str = "mse"
     grad_clip: float = 10.0  # max gradient norm, 0 = none

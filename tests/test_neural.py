@@ -176,8 +176,8 @@ def test_learns_tunnel_to_goal_short(tunnel):
     assert not r.truncated.any()
     assert r.steps[-100:].mean() <= 30.0
     # wU trained Q_k on the multi-agent states only; with the kept share of prelearning transitions its
-    # greedy policy still reaches the goal from every cell (with wu_prelearned_share 0 it fails from 36 of
-    # the 50 agent-cells after these 300 episodes)
+    # greedy policy still reaches the goal from every cell (measured with wu_prelearned_share 0 on the same
+    # game capped at 300 steps: it failed from 36 of the 50 agent-cells after these 300 episodes)
     assert _greedy_failures(game, r.tables["q"].numpy()) == 0
 
 

@@ -40,7 +40,7 @@ class MLPConfig:
     prelearn_episodes: int | None = None  # neural prelearning episodes of Q_k; None = params.prelearn.episodes (thesis: 10,000)
     prelearn_train_every: int = 16  # single-agent steps between training steps in prelearning
     prelearn_mode: str = "dqn"  # dqn: Q_k by DQN at the prelearning epsilon (thesis); fit: regressed on the tabular prelearned Q
-    fit_steps: int = 2000  # prelearn_mode fit: Adam steps per Q_k (batches of 512 states)
+    fit_steps: int = 20_000  # prelearn_mode fit: at most this many Adam steps per Q_k (batches of 512 states), fewer once its greedy actions match the table's
     fit_lr: float = 0.01  # prelearn_mode fit: Adam step size
     wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
     lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand

@@ -12,10 +12,15 @@ from deepcq.neural.nets import features, make_mlp
 FIT_BATCH = 512  # states per regression step
 
 
+CHECK_EVERY = 500  # regression steps between checks of the greedy agreement
+
+
 def fit_q_nets(game: Game, q: np.ndarray, cfg, steps: int, device="cpu") -> tuple[list[dict], float]:
     """One ``Q_k`` network per agent regressed (MSE, Adam at ``cfg.fit_lr``) on ``q[k]`` over all local
-    states; returns the state dicts and the share of states where the network's greedy action is a
-    greedy action of the table.  Uses the torch generator as seeded by the caller."""
+    states, for at most ``steps`` steps and until its greedy action is a greedy action of the table at
+    every state (values one apart must be fitted to better than 0.5: the number of steps that takes
+    grows with the states); returns the state dicts and the share of states where they agree.  Uses
+    the torch generator as seeded by the caller."""
     own, _ = features(game, cfg.features, device)
     S = game.n_states
     nets, agree = [], []
@@ -23,18 +28,29 @@ def fit_q_nets(game: Game, q: np.ndarray, cfg, steps: int, device="cpu") -> tupl
         net = make_mlp(own.shape[2], 4, cfg, device)
         target = torch.as_tensor(q[k], dtype=torch.float32, device=device)
         opt = torch.optim.Adam(net.parameters(), lr=cfg.fit_lr, fused=True)
-        for _ in range(steps):
+        share = _agreement(net, own[k], target)
+        for step in range(1, steps + 1):
             idx = torch.randint(S, (min(FIT_BATCH, S),), device=device)
             loss = torch.nn.functional.mse_loss(net(own[k][idx]), target[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-        with torch.no_grad():
-            out = torch.cat([net(own[k][torch.arange(i, min(i + 1024, S), device=device)]) for i in range(0, S, 1024)])
-            best = target.max(dim=1, keepdim=True).values
-            agree.append(float((target.gather(1, out.argmax(dim=1, keepdim=True)) == best).float().mean()))
+            if step % CHECK_EVERY == 0 or step == steps:
+                share = _agreement(net, own[k], target)
+                if share == 1.0:
+                    break
+        agree.append(share)
         nets.append({n: v.detach().cpu().clone() for n, v in net.state_dict().items()})
     return nets, float(np.mean(agree))
+
+
+@torch.no_grad()
+def _agreement(net, own_k, target: torch.Tensor) -> float:
+    """Share of states where ``net``'s greedy action is a greedy action of ``target``."""
+    S = target.shape[0]
+    out = torch.cat([net(own_k[torch.arange(i, min(i + 1024, S), device=target.device)]) for i in range(0, S, 1024)])
+    best = target.max(dim=1, keepdim=True).values
+    return float((target.gather(1, out.argmax(dim=1, keepdim=True)) == best).float().mean())
 
 
 def model_transitions(game: Game, er: np.ndarray, er_n: np.ndarray) -> list[torch.Tensor]:

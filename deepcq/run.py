@@ -92,7 +92,8 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
             # JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
             check_memory(game, method.family, int(cfg.get("memory_limit", DEFAULT_MEMORY_LIMIT)))
     except (ValueError, KeyError, TypeError) as exc:
-        raise ConfigError(str(exc).strip("'\"")) from None
+        # a KeyError's str() is its repr, quotes included; other messages keep their own quotes
+        raise ConfigError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from None
     except MemoryError as exc:
         raise ConfigError(str(exc)) from None
     return game, method, params

@@ -36,6 +36,7 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from deepcq.envs.game import DEFAULT_REWARDS, Game
 from deepcq.envs.generated import generated_game
@@ -530,7 +531,7 @@ def learning(opts) -> list[dict]:
                 if mlp:
                     from deepcq import neural
 
-                    cfg = neural.MLPConfig(num_threads=1, prelearn_mode=opts.mlp_prelearn)
+                    cfg = neural.MLPConfig(**{"num_threads": 1, "prelearn_mode": opts.mlp_prelearn, **opts.mlp_options})
                     if nets is None and m.prelearns:  # Q_k networks prelearned once, shared by the methods
                         t1 = time.perf_counter()
                         nets = neural.prelearned_nets(game, params, cfg, opts.seed, pre)
@@ -588,6 +589,8 @@ def learning_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--mlp-agents", nargs="+", type=int, default=list(LEARN_MLP_AGENTS), help="agents for NAME-mlp")
     ap.add_argument("--mlp-prelearn", default="dqn", choices=("dqn", "fit"),
                     help="mlp Q_k: DQN at the prelearning epsilon, or regressed on the tabular prelearned Q")
+    ap.add_argument("--mlp-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an mlp backend option (MLPConfig field), e.g. lr=0.0001; repeatable")
     ap.add_argument("--goal-mode", default="swap", choices=("swap", "shared"))
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("--cq-episodes", type=int, default=2000)
@@ -599,6 +602,11 @@ def learning_main(argv: list[str]) -> list[dict]:
     opts = ap.parse_args(argv)
     try:
         opts.prelearn_episodes = {int(a): int(b) for a, b in (s.split(":") for s in opts.prelearn)}
+        opts.mlp_options = {k: yaml.safe_load(v) for k, v in (o.split("=", 1) for o in opts.mlp_option)}
+        if opts.mlp_options:
+            from deepcq.neural import MLPConfig
+
+            MLPConfig(**opts.mlp_options)  # one-line ValueError on a bad key or value
         for m in opts.methods:
             get_method(m.removesuffix("-mlp"))
     except ValueError as exc:

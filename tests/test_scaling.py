@@ -94,6 +94,17 @@ def test_learning_bench_schema(tmp_path):
         assert r["optimum_kind"] == "exact" and r["optimum"] > 0 and r["steps_mean"] >= r["optimum"]
 
 
+def test_learning_bench_mlp_fit_and_options(tmp_path, capsys):
+    recs = bench.main(["learning", "--sizes", "8", "--agents", "2", "--trials", "1", "--methods", "gpcq-mlp",
+                       "--mlp-sizes", "8", "--mlp-prelearn", "fit", "--mlp-option", "fit_steps=500",
+                       "--cq-episodes", "5", "--prelearn", "8:2000", "--quiet"])
+    assert [(r["method"], r["backend"]) for r in recs] == [("gpcq", "mlp-fit")]
+    assert recs[0]["steps_mean"] >= recs[0]["optimum"]
+    with pytest.raises(SystemExit) as e:
+        bench.main(["learning", "--mlp-option", "colour=red"])
+    assert e.value.code == 2 and "unknown mlp option 'colour'" in capsys.readouterr().err
+
+
 def test_plain_bench_is_unchanged_by_the_subcommands():
     recs = bench.main(["--envs", "tunnel_to_goal", "--methods", "independent", "--episodes", "3", "--no-python",
                        "--repeat", "1", "--no-pin"])

@@ -205,7 +205,6 @@ def _python_worker(spec_path: str) -> None:
     print(json.dumps(results))
 
 
-#: backend name -> function(games, methods, options) -> records
 WARMUP_EPISODES = 5  # untimed episodes before each mlp measurement
 
 
@@ -242,6 +241,7 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
     return records
 
 
+#: backend name -> function(games, methods, options) -> records
 BACKENDS: dict[str, Callable[[dict, list, argparse.Namespace], list[dict]]] = {"tabular": bench_tabular, "mlp": bench_mlp}
 
 

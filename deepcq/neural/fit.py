@@ -7,11 +7,9 @@ import numpy as np
 import torch
 
 from deepcq.envs.game import Game
-from deepcq.neural.nets import features, make_mlp
+from deepcq.neural.nets import at_all_states, features, make_mlp
 
 FIT_BATCH = 512  # states per regression step
-
-
 CHECK_EVERY = 500  # regression steps between checks of the greedy agreement
 
 
@@ -47,8 +45,7 @@ def fit_q_nets(game: Game, q: np.ndarray, cfg, steps: int, device="cpu") -> tupl
 @torch.no_grad()
 def _agreement(net, own_k, target: torch.Tensor) -> float:
     """Share of states where ``net``'s greedy action is a greedy action of ``target``."""
-    S = target.shape[0]
-    out = torch.cat([net(own_k[torch.arange(i, min(i + 1024, S), device=target.device)]) for i in range(0, S, 1024)])
+    out = at_all_states(net, own_k, target.shape[0], target.device)
     best = target.max(dim=1, keepdim=True).values
     return float((target.gather(1, out.argmax(dim=1, keepdim=True)) == best).float().mean())
 

@@ -23,13 +23,12 @@ from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
-from deepcq.neural.nets import aug_from, features, make_mlp
+from deepcq.neural.nets import at_all_states, aug_from, features, make_mlp
 from deepcq.params import Params
 from deepcq.tabular import sparse
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
 
 CACHE_LIMIT_BYTES = 2 * 2**30
-STATE_BLOCK = 1024  # states per forward pass when a network is evaluated at every local state
 PAIR_ROWS = 1024  # initial rows of the per-pair tables (offsets, caches, stage-2 windows); doubled when full
 
 
@@ -458,16 +457,10 @@ class NeuralCQ:
         """``nets[k]`` on agent k's block of ``x`` (rows sorted by agent, ``counts`` rows each)."""
         return torch.cat([nets[k](xk) for k, xk in enumerate(x.split(counts)) if counts[k]])
 
-    def at_all_states(self, net: nn.Module, k: int) -> torch.Tensor:
-        """``net`` (agent k's ``Q_k`` or its target) at every local state, in blocks of ``STATE_BLOCK``
-        states (one-hot inputs of all states at once would be an ``S x S`` matrix)."""
-        return torch.cat([net(self.own[k][torch.arange(i, min(i + STATE_BLOCK, self.S), device=self.device)])
-                          for i in range(0, self.S, STATE_BLOCK)])
-
     @torch.no_grad()
     def tabulate_targets(self) -> None:
         for k in range(self.n):
-            self.q_tgt_tab[k] = self.at_all_states(self.q_targets[k], k)
+            self.q_tgt_tab[k] = at_all_states(self.q_targets[k], self.own[k], self.S, self.device)
         p = self.open_pairs
         if len(p.rows):
             self.aug_tgt_tab[p.rows] = self.pair_values(p.agent, p.sk, p.sl, p.rows, p.counts, target=True)
@@ -494,7 +487,7 @@ class NeuralCQ:
     @torch.no_grad()
     def refresh_q(self) -> None:
         for k in range(self.n):
-            self.q[k] = self.at_all_states(self.q_nets[k], k).cpu().numpy()
+            self.q[k] = at_all_states(self.q_nets[k], self.own[k], self.S, self.device).cpu().numpy()
         self.q_stale = False
 
     @torch.no_grad()

@@ -66,6 +66,16 @@ def features(game: Game, kind: str, device="cpu") -> tuple[torch.Tensor, torch.T
     return off.expand(n, S, 2).contiguous().to(device), off.to(device)
 
 
+STATE_BLOCK = 1024  # states per forward pass when a network is evaluated at every local state
+
+
+def at_all_states(net: nn.Module, feats, n_states: int, device) -> torch.Tensor:
+    """``net`` at every local state, its inputs ``feats[states]`` in blocks of :data:`STATE_BLOCK`
+    states (one-hot inputs of all states at once would be an ``S x S`` matrix)."""
+    return torch.cat([net(feats[torch.arange(i, min(i + STATE_BLOCK, n_states), device=device)])
+                      for i in range(0, n_states, STATE_BLOCK)])
+
+
 def make_mlp(in_features: int, out_features: int, cfg, device="cpu") -> MLP:
     """torchrl's MLP; with ``zero_head`` its last layer is 0 so every Q-value starts at 0."""
     net = MLP(in_features=in_features, out_features=out_features, num_cells=list(cfg.hidden),

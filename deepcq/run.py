@@ -195,6 +195,35 @@ def learning_curve(records: list[dict], block: int = 100) -> np.ndarray:
     return steps[:, : n_blocks * block].reshape(len(records), n_blocks, block).mean(axis=2).mean(axis=0)
 
 
+def _results(game, method, params, cfg, backend, todo, shared_pre, shared_nets, cache_dir, neural_cfg, progress):
+    """``(trial, TrialResult)`` of every trial in ``todo``, as each finishes: one at a time, or (mlp,
+    CQ family) ``backend.batch_trials`` trials trained together."""
+    from deepcq import neural
+
+    def pre_of(seed):
+        return shared_pre if shared_pre is not None else cached_prelearn(game, params.prelearn, seed, cache_dir)
+
+    if backend == "mlp" and method.prelearns:
+        size = neural_cfg.batch_trials or len(todo)
+        for start in range(0, len(todo), size):
+            batch = todo[start:start + size]
+            seeds = [cfg["seed"] + i for i in batch]
+            pres = [shared_pre] if shared_pre is not None else [pre_of(s) for s in seeds]
+            nets = [shared_nets] if shared_nets is not None else [
+                neural.cached_prelearned_nets(game, params, neural_cfg, s, cache_dir, p) for s, p in zip(seeds, pres)]
+            for b, result in neural.run_batch(game, method, params, seeds, neural_cfg, pres, nets, progress=progress):
+                yield batch[b], result
+        return
+    for i in todo:
+        seed = cfg["seed"] + i
+        pre = pre_of(seed) if method.prelearns else None
+        if backend == "mlp":
+            yield i, neural.run_trial(game, method, params, seed, neural_cfg, pre=pre, progress=progress)
+        else:
+            yield i, run_trial(game, method, params, seed, pre=pre, progress=progress,
+                               memory_limit=int(cfg.get("memory_limit", 4 * 2**30)))
+
+
 def _config_for_compare(cfg: dict) -> dict:
     return {k: v for k, v in cfg.items() if k not in NON_RESULT_KEYS}
 
@@ -247,17 +276,8 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
     t0 = time.perf_counter()
     interrupted = False
     try:
-        for i in todo:
-            seed = cfg["seed"] + i
-            pre = shared_pre
-            if method.prelearns and pre is None:
-                pre = cached_prelearn(game, params.prelearn, seed, cache_dir)
-            if backend == "mlp":
-                result = neural.run_trial(game, method, params, seed, neural_cfg, pre=pre, progress=bar.update,
-                                          nets=shared_nets)
-            else:
-                result = run_trial(game, method, params, seed, pre=pre, progress=bar.update,
-                                   memory_limit=int(cfg.get("memory_limit", 4 * 2**30)))
+        for i, result in _results(game, method, params, cfg, backend, todo, shared_pre, shared_nets, cache_dir,
+                                  neural_cfg if backend == "mlp" else None, bar.update):
             save_trial(run_dir, i, result, backend, cfg.get("save_tables", "all"))
             finished[i] = load_records(run_dir, i)
     except KeyboardInterrupt:

@@ -5,11 +5,12 @@ hidden: [64, 64]
 activation: relu
 zero_head: true
 lr: 0.001
+wu_lr: 0.0001              # Q_k under wU
 offset_lr: 0.005
 aug_offset: learned
 loss: mse
 grad_clip: 10.0
-batch_size: 64
+batch_size: 32             # per network (each agent of each trial)
 train_every: 8
 updates_per_train: 1
 warmup: 128
@@ -25,6 +26,7 @@ fit_steps: 20000            # prelearn_mode fit: at most this many Adam steps pe
 fit_lr: 0.01
 wu_prelearned_share: 0.5    # wU: share of each Q_k minibatch from the prelearning transitions
 lazy_cache_above: 1024
+batch_trials: null          # trials trained together (CQ family); null: all trials of the run
 device: cpu
 num_threads: 0
 deterministic: true

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import logging
 import time
 from pathlib import Path
 
@@ -19,7 +20,14 @@ from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
 
-__all__ = ["MLPConfig", "PrelearnedNets", "run_trial", "build_cq", "prelearned_nets", "cached_prelearned_nets"]
+# torchrl logs every storage it creates at INFO; a run's console shows it only when asked for
+# (DEEPCQ_TORCHRL_LOG=INFO, or configure the "torchrl" logger)
+import os as _os  # noqa: E402
+
+logging.getLogger("torchrl").setLevel(_os.environ.get("DEEPCQ_TORCHRL_LOG", "WARNING"))
+
+__all__ = ["MLPConfig", "PrelearnedNets", "run_trial", "run_batch", "build_cq", "build_batch", "prelearned_nets",
+           "cached_prelearned_nets"]
 
 
 @dataclasses.dataclass
@@ -79,27 +87,40 @@ def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: 
 
 def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPConfig, pre: Prelearned | None = None,
              nets: PrelearnedNets | None = None):
-    """The CQ learner of one trial and the prelearning steps per episode.
+    """The CQ learner of one trial (a batch of one) and the prelearning steps per episode."""
+    learner, nets = build_batch(game, method, params, [seed], config, [pre] if pre is not None else None,
+                                [nets] if nets is not None else None)
+    return learner, nets[0].steps
 
-    ``nets`` (from :func:`prelearned_nets`) are the prelearned ``Q_k``; without them they are prelearned
-    here with the trial's ``seed``.  The generators are seeded with ``seed`` after prelearning, so a
-    trial's multi-agent phase depends only on its prelearned networks and its seed."""
-    from deepcq.neural import kernels
-    from deepcq.neural.learner import NeuralCQ, setup_torch
-    from deepcq.neural.nets import features, make_mlp
 
-    if pre is None:
-        pre = prelearn(game, params.prelearn, seed)  # the expected-reward tables (discrete)
-    nets = prelearned_nets(game, params, config, seed, pre) if nets is None else nets
-    device = setup_torch(config, seed)
-    kernels.seed_rng(seed)
-    own, _ = features(game, config.features, device)
-    q_nets = []
-    for sd in nets.nets:
-        net = make_mlp(own.shape[2], 4, config, device)
-        net.load_state_dict(sd)
-        q_nets.append(net)
-    return NeuralCQ(game, method, params, config, pre, q_nets, seed, device, nets.replay), nets.steps
+def build_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
+                pres: list[Prelearned] | None = None, nets: list[PrelearnedNets] | None = None):
+    """The batched CQ learner of the trials ``seeds`` (:class:`deepcq.neural.batched.BatchedCQ`).
+
+    ``pres`` / ``nets``: one per trial, or one shared by all; prelearned here with each trial's seed
+    when not given.  The multi-agent phase of a trial then depends only on its prelearned networks
+    and its seed (its own random stream)."""
+    from deepcq.neural.batched import BatchedCQ
+    from deepcq.neural.learner import setup_torch
+
+    if pres is None:
+        pres = [prelearn(game, params.prelearn, s) for s in seeds]  # the expected-reward tables (discrete)
+    if nets is None:
+        nets = [prelearned_nets(game, params, config, s, p) for s, p in zip(seeds, pres * len(seeds))]
+    device = setup_torch(config, seeds[0])
+    return BatchedCQ(game, method, params, config, pres, nets, seeds, device), nets
+
+
+def run_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
+              pres: list[Prelearned] | None = None, nets: list[PrelearnedNets] | None = None,
+              episodes: int | None = None, progress=None):
+    """The trials ``seeds`` of a CQ-family method trained together; yields ``(i, TrialResult)`` as
+    trial ``seeds[i]`` finishes (see :meth:`BatchedCQ.train`)."""
+    episodes = params.budget(method.family) if episodes is None else episodes
+    learner, nets = build_batch(game, method, params, seeds, config, pres, nets)
+    for b, result in learner.train(episodes, progress=progress):
+        result.tables["prelearn_steps"] = torch.from_numpy(np.ascontiguousarray(nets[b if len(nets) > 1 else 0].steps))
+        yield b, result
 
 
 def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,
@@ -115,9 +136,8 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
     episodes = params.budget(method.family) if episodes is None else episodes
     t0 = time.perf_counter()
     if method.prelearns:
-        learner, steps = build_cq(game, method, params, seed, config, pre, nets)
-        result = learner.train(episodes, progress=progress)
-        result.tables["prelearn_steps"] = torch.from_numpy(np.ascontiguousarray(steps))
+        [(_, result)] = list(run_batch(game, method, params, [seed], config, [pre] if pre is not None else None,
+                                       [nets] if nets is not None else None, episodes, progress))
         result.wall_s = time.perf_counter() - t0
         return result
     device = setup_torch(config, seed)

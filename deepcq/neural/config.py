@@ -12,7 +12,7 @@ OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
 PRELEARN_MODES = ("dqn", "fit")
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``)
-MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share")
+MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,12 +23,13 @@ class MLPConfig:
     hidden: tuple = (64, 64)  # hidden layer widths of torchrl's MLP
     activation: str = "relu"
     zero_head: bool = True  # last layer starts at 0, so every Q-value starts at 0 (BEHAVIOUR.md 1)
-    lr: float = 1e-3  # Adam, network weights
+    lr: float = 1e-3  # Adam, network weights (the augmented trunks; Q_k in prelearning)
+    wu_lr: float = 1e-4  # Adam, Q_k under wU (its own step size: see docs/neural.md, "wU's step size")
     offset_lr: float = 0.005  # SparseAdam, per-pair offsets of the augmented network (see docs/neural.md: 0.05 made greedy choices jitter)
     aug_offset: str = "learned"  # learned: per-pair residual trained with the network; fixed: only set at opening
     loss: str = "mse"
     grad_clip: float = 10.0  # max gradient norm, 0 = none
-    batch_size: int = 64
+    batch_size: int = 32  # transitions per network per training step (CQ family: each agent's network of each trial)
     train_every: int = 8  # joint steps between training steps
     updates_per_train: int = 1
     warmup: int = 128  # transitions in a buffer before it is trained on
@@ -44,13 +45,14 @@ class MLPConfig:
     fit_lr: float = 0.01  # prelearn_mode fit: Adam step size
     wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
     lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
+    batch_trials: int | None = None  # trials trained together in one process (CQ family); None = all trials of the run
     device: str = "cpu"
     num_threads: int = 0  # torch.set_num_threads when > 0
     deterministic: bool = True  # torch.use_deterministic_algorithms
 
     def __post_init__(self):
         def bad(name, allowed):
-            raise ValueError(f"mlp.{name} must be {allowed}, got {getattr(self, name)!r}")
+            raise ValueError(f"backend.{name} must be {allowed}, got {getattr(self, name)!r}")
 
         for name, allowed in (("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
                               ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
@@ -64,7 +66,7 @@ class MLPConfig:
                 or not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden)):
             bad("hidden", "a non-empty list of positive integers")
         object.__setattr__(self, "hidden", tuple(hidden))
-        for name in ("lr", "offset_lr", "tau", "fit_lr"):
+        for name in ("lr", "wu_lr", "offset_lr", "tau", "fit_lr"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= (1.0 if name == "tau" else 10.0):
                 bad(name, "a number in (0, 1]" if name == "tau" else "a number in (0, 10]")
@@ -79,6 +81,11 @@ class MLPConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 bad(name, "an integer >= 0")
+        v = self.batch_trials
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+            bad("batch_trials", "a positive integer or null (all trials of the run)")
+        if self.device == "cuda" and not _cuda_available():
+            raise ValueError("backend.device is cuda but torch sees no CUDA device; allowed here: cpu")
         v = self.prelearn_episodes
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
             bad("prelearn_episodes", "an integer >= 0 or null")
@@ -89,7 +96,7 @@ class MLPConfig:
             if not isinstance(getattr(self, name), bool):
                 bad(name, "true or false")
         if self.buffer_size < self.batch_size:
-            raise ValueError(f"mlp.buffer_size ({self.buffer_size}) must be >= mlp.batch_size ({self.batch_size})")
+            raise ValueError(f"backend.buffer_size ({self.buffer_size}) must be >= backend.batch_size ({self.batch_size})")
 
     def prelearning_fields(self) -> tuple:
         """The settings neural prelearning depends on (its cache key): all but the multi-agent-phase ones."""
@@ -101,6 +108,12 @@ class MLPConfig:
         return cls(**{k: v for k, v in dict(d).items() if k != "name"})
 
 
+def _cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
 _init = MLPConfig.__init__
 
 
@@ -108,7 +121,7 @@ def _strict_init(self, *args, **kwargs):
     fields = {f.name for f in dataclasses.fields(MLPConfig)}
     unknown = sorted(set(kwargs) - fields)
     if unknown:
-        raise ValueError(f"unknown mlp option {unknown[0]!r}; allowed: {', '.join(sorted(fields))}")
+        raise ValueError(f"unknown backend option {unknown[0]!r}; allowed: {', '.join(sorted(fields))}")
     try:
         _init(self, *args, **kwargs)
     except TypeError as e:  # too many positional arguments

@@ -1,76 +1,186 @@
-"""Compiled acting loops of the neural backend: run a few joint steps on cached network values.
+"""Compiled loops of the neural backend: acting, detection, bookkeeping and replay, for many trials.
 
-Between two training steps the networks do not change, so acting only needs their values at the
-states met; the learner keeps them in plain arrays (``q``, ``aug_q``) refreshed after each training
-step, and these loops run the environment, the detector and the bookkeeping of BEHAVIOUR.md 5 in
-compiled code, returning after ``step_budget`` joint steps with the transitions to learn from.
-They mirror :func:`deepcq.tabular.kernels.cq_run` line by line, with the table updates replaced by
-transition records, and call the one implementation of the rules, :func:`deepcq.envs.dynamics.joint_step_into`
-(with preallocated scratch, as the tabular loops).  Like those, each loop proper is compiled without
-reference counting (``_nrt=False``) behind a wrapper that allocates its work arrays.
+The CQ step itself (matches, action choice, the detector, episode bookkeeping) is the tabular
+backend's, imported from :mod:`deepcq.tabular.kernels`; what differs here is where the values come
+from and what the update does.  Values are read from the networks' *current* weights by a small
+compiled forward pass (:func:`mlp_value`) only where a step needs them: ``Q_k(s_k)`` of an acting
+agent under wU (its weights change at every training step) and ``Q_aug_k(s_k, s_l)`` of a matched
+pair.  There is no cache to refresh, so a step costs the same however many pairs are open, and a
+deadlocked episode costs per step what a short one does.  The update is a transition written into
+the network's own ring buffer; :func:`sample` draws the next minibatch of every network of every
+trial from those buffers, with each trial's own random stream (:mod:`deepcq.streams`).
+
+Weights are the flat rows of :class:`deepcq.neural.stacked.Stacked` (network ``g = b * n + k`` is
+agent ``k`` of trial ``b``), read in place: on the CPU they are the very tensors Adam updates.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
 
 from deepcq import numba_cache
-from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step_into, local_state
+from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
-from deepcq.tabular.kernels import (_augment, begin_episode, choose_action, detect, finish_episode, greedy,
-                                    loop_scratch, rand_int, seed_rng, table_room)
-from deepcq.tabular.kernels import _aug_key as aug_key
+from deepcq.tabular.kernels import (EP_COLLISIONS, EP_HAS_PREV, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
+                                    NEED_AUG_ROWS, NEED_W2_ROWS, _aug_key, _augment, begin_episode, detect, find_matches,
+                                    finish_episode, greedy, loop_scratch, pick_action, rand_int, seed_rng, table_room)
 
-__all__ = ["seed_rng", "_augment"]  # re-exported for the learner
+__all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
 
 _previous_cache = numba_cache.key_on(__name__, "deepcq.detector", "deepcq.envs.dynamics", "deepcq.tabular.sparse",
-                                     "deepcq.tabular.kernels")
+                                     "deepcq.tabular.kernels", "deepcq.streams")
 
-FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS, SEGMENT, NEED_VALUES = 0, 1, 2, 3, 4
-EP_INDEX, EP_T, EP_RUNNING, EP_TARGET, EP_COLLISIONS, EP_HAS_PREV, EP_SEG = range(7)
+SEGMENT, NEED_VALUES = 3, 4  # after the tabular FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS
+EP_SEG = 6  # joint steps of the current segment, after the tabular episode slots
 EP_SIZE = 7
-# columns of the transition records
-AUG_COLS = ("agent", "s", "sl", "a", "r", "s2", "sl2", "terminal")
-OWN_COLS = ("agent", "s", "a", "r", "s2", "terminal")
+#: columns of a recorded augmented transition and of a ``Q_k`` transition
+AUG_COLS = ("s", "sl", "a", "r", "s2", "sl2", "terminal", "row")
+OWN_COLS = ("s", "a", "r", "s2", "terminal")
+RELU, TANH, ELU = 0, 1, 2
+
+
+# ---------------------------------------------------------------------------------------------
+# the forward pass of one network at one input
+
+
+@njit(cache=True, inline="always")
+def _activate(x, act):
+    if act == RELU:
+        return x if x > 0 else np.float32(0.0)
+    if act == TANH:
+        return np.float32(math.tanh(x))
+    return x if x > 0 else np.float32(math.expm1(x))
+
+
+@njit(cache=True, inline="always")
+def mlp_value(w, sizes, g, act, onehot, i0, i1, f0, f1, h, h2, out):
+    """``out[:] = net_g(x)``: network ``g`` of the stacked buffer ``w`` (``sizes`` = ``[G, in, h1, ...,
+    out]``, the layer-major layout of :class:`deepcq.neural.stacked.Stacked`), the arithmetic of its
+    torch forward.  Input: with ``onehot`` the hot input rows ``i0`` and ``i1`` (``-1``: none);
+    otherwise the feature vectors ``f0`` and ``f1`` concatenated (``f1`` may be empty).  ``h``,
+    ``h2``: scratch of the widest layer."""
+    G = sizes[0]
+    n_layers = sizes.shape[0] - 2
+    off = 0
+    for layer in range(n_layers):
+        n_in, n_out = sizes[layer + 1], sizes[layer + 2]
+        wo = off + g * n_in * n_out
+        bo = off + G * n_in * n_out + g * n_out
+        if layer == 0:
+            for j in range(n_out):
+                h[j] = w[bo + j]
+            if onehot:
+                r0 = wo + i0 * n_out
+                for j in range(n_out):
+                    h[j] += w[r0 + j]
+                if i1 >= 0:
+                    r1 = wo + i1 * n_out
+                    for j in range(n_out):
+                        h[j] += w[r1 + j]
+            else:
+                for i in range(f0.shape[0]):
+                    x = np.float32(f0[i])
+                    r = wo + i * n_out
+                    for j in range(n_out):
+                        h[j] += x * w[r + j]
+                for i in range(f1.shape[0]):
+                    x = np.float32(f1[i])
+                    r = wo + (f0.shape[0] + i) * n_out
+                    for j in range(n_out):
+                        h[j] += x * w[r + j]
+        else:
+            for j in range(n_out):
+                h2[j] = w[bo + j]
+            for i in range(n_in):
+                x = _activate(h[i], act)
+                r = wo + i * n_out
+                for j in range(n_out):
+                    h2[j] += x * w[r + j]
+            for j in range(n_out):
+                h[j] = h2[j]
+        off += G * (n_in * n_out + n_out)
+    for j in range(out.shape[0]):
+        out[j] = h[j]
+
+
+@njit(cache=True, inline="always")
+def _q_value(q_w, q_sizes, g, act, onehot, own, k, s, h, h2, out):
+    """``Q_k(s)`` of network ``g`` of the stacked buffer ``q_w``."""
+    mlp_value(q_w, q_sizes, g, act, onehot, s, -1, own[k, s], own[k, s, :0], h, h2, out)
+
+
+@njit(cache=True, inline="always")
+def _trunk_value(t_w, t_sizes, g, act, onehot, own, other, n_states, k, sk, sl, h, h2, out):
+    """``B_k(s_k, s_l)`` of network ``g``: one-hot inputs are ``s_k`` then ``n_states + s_l``."""
+    mlp_value(t_w, t_sizes, g, act, onehot, sk, n_states + sl, own[k, sk], other[sl], h, h2, out)
+
+
+# ---------------------------------------------------------------------------------------------
+# the CQ family: a segment of every trial
 
 
 @njit(cache=True)
-def aug_row(aug_keys, aug_rows, k, sk, sl, n_states):
-    """Row of the open pair ``(s_k, s_l)`` of agent ``k``, or -1."""
-    return sparse.lookup(aug_keys, aug_rows, aug_key(k, sk, sl, n_states))
-
-
-@njit(cache=True)
-def aug_rows_of(aug_keys, aug_rows, k, sk, sl, n_states, out):
-    """``out[i]`` = row of pair ``(sk[i], sl[i])`` of agent ``k[i]``, or -1 (batched lookups for training)."""
-    for i in range(sk.shape[0]):
-        out[i] = sparse.lookup(aug_keys, aug_rows, aug_key(k[i], sk[i], sl[i], n_states))
-
-
-@njit(cache=True)
-def cq_segment(
+def cq_segments(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
     epsilon, t_crit, end_episode, step_budget,
     q, er, er_n, w1_buf, w1_n,
     aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
     w2_keys, w2_rows, w2_buf, w2_n, w2_used,
-    ep, pos, active, prev_s, ret,
-    tr_aug, n_tr_aug, tr_own, n_tr_own,
+    ep, pos, active, prev_s, ret, rng, status,
+    act, onehot, own, other, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
+    rep_aug, rep_aug_n, rep_own, rep_own_n,
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
 ):
-    """CQ-family acting and detection (BEHAVIOUR.md 5, steps 1-5) for ``step_budget`` joint steps;
-    step 6 (the update) is recorded as transitions: one per match into ``tr_aug``, and with wU one
-    into ``tr_own`` when there was no match."""
-    return _cq_segment_loop(
-        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
-        sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
-        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
-        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
-        tr_aug, n_tr_aug, tr_own, n_tr_own, out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]),
-    )
+    """Up to ``step_budget`` joint steps of every trial ``b`` whose ``status[b]`` is not FINISHED
+    (BEHAVIOUR.md 5 steps 1-5, step 6 recorded into the replays).  ``status[b]`` becomes SEGMENT
+    (budget reached), FINISHED (``end_episode`` episodes done) or NEED_AUG_ROWS / NEED_W2_ROWS (a
+    table must grow before the trial can go on; call again after growing).  Every array has the
+    trial (or network ``b * n + k``) first."""
+    width_max = 0
+    for i in range(q_sizes.shape[0]):
+        width_max = max(width_max, q_sizes[i])
+    for i in range(t_sizes.shape[0]):
+        width_max = max(width_max, t_sizes[i])
+    h = np.empty(width_max, np.float32)
+    h2 = np.empty(width_max, np.float32)
+    v = np.empty(4, np.float32)
+    n = pos.shape[1]
+    scratch = loop_scratch(n)
+    for b in range(pos.shape[0]):
+        if status[b] == FINISHED or status[b] == SEGMENT:
+            continue
+        status[b] = _cq_segment_loop(
+            nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+            sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode,
+            step_budget, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b], aug_rows[b], aug_q[b], aug_meta[b],
+            aug_used[b], aug_state_n[b], w2_keys[b], w2_rows[b], w2_buf[b], w2_n[b], w2_used[b],
+            ep[b], pos[b], active[b], prev_s[b], ret[b], rng[b],
+            act, onehot, own, other, b * n, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets[b], off_tgt[b], aug_tgt[b],
+            rep_aug[b * n: (b + 1) * n], rep_aug_n[b * n: (b + 1) * n], rep_own[b * n: (b + 1) * n],
+            rep_own_n[b * n: (b + 1) * n],
+            out_steps[b], out_truncated[b], out_collisions[b], out_returns[b], out_aug[b], scratch, h, h2, v,
+        )
+
+
+@njit(cache=True, inline="always")
+def _record(rep, rep_n, c0, c1, c2, c3, c4, c5, c6, c7):
+    """Append one row to a ring buffer (columns beyond its width are dropped)."""
+    i = rep_n[0] % rep.shape[0]
+    rep_n[0] += 1
+    rep[i, 0] = c0
+    rep[i, 1] = c1
+    rep[i, 2] = c2
+    rep[i, 3] = c3
+    rep[i, 4] = c4
+    if rep.shape[1] > 5:
+        rep[i, 5] = c5
+        rep[i, 6] = c6
+        rep[i, 7] = c7
 
 
 @njit(cache=True, _nrt=False)
@@ -78,10 +188,13 @@ def _cq_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
         q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
-        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
-        tr_aug, n_tr_aug, tr_own, n_tr_own, out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch,
+        w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret, rng,
+        act, onehot, own, other, g0, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
+        rep_aug, rep_aug_n, rep_own, rep_own_n,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, h, h2, v,
 ):
     n = pos.shape[0]
+    n_states = q.shape[1]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
     while ep[EP_INDEX] < end_episode:
@@ -90,19 +203,27 @@ def _cq_segment_loop(
         room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
         if room != FINISHED:
             return room
-        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret)
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
         tgt = ep[EP_TARGET]
         for i in range(n):
             s[i] = local_state(cell_rc, height, width, pos[i], tgt)
-        # 1-2: matches and actions
+        # 1-2: matches, the values they need from the networks, actions
         for k in range(n):
             acted[k] = active[k]
             n_match[k] = 0
             if not active[k]:
                 actions[k] = 0
                 continue
-            choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                          n_match, match_agent, match_row)
+            find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match_agent, match_row)
+            if sw_update_unaugmented:  # Q_k is trained: its value now (also what a new pair copies)
+                _q_value(q_w, q_sizes, g0 + k, act, onehot, own, k, s[k], h, h2, q[k, s[k]])
+            for m in range(n_match[k]):
+                row = match_row[k, m]
+                _trunk_value(t_w, t_sizes, g0 + k, act, onehot, own, other, n_states, k, s[k], s[match_agent[k, m]],
+                             h, h2, v)
+                for a in range(4):
+                    aug_q[row, a] = v[a] + offsets[row, a]
+            pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng)
         done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
                                scratch_i, scratch_b)
         ep[EP_T] += 1
@@ -111,39 +232,28 @@ def _cq_segment_loop(
             s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
             if collided[i]:
                 ep[EP_COLLISIONS] += 1
-        # 3-6: detection, and the transitions of the update
+        # 3-6: detection (opening pairs as copies of Q_k), and the transitions of the update
         for k in range(n):
             if not acted[k]:
                 continue
             sk, a, r = s[k], actions[k], reward[k]
             ret[k] += r
             terminal = done or not active[k]
+            opened = aug_used[0]
             detect(k, a, r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
                    ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
                    aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
-            # 6: the update, as transitions for the replay
+            for row in range(opened, aug_used[0]):
+                _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
+                             offsets, off_tgt, aug_tgt, h, h2, v)
+            term = 1.0 if terminal else 0.0
             if n_match[k] > 0:
                 for m in range(n_match[k]):
                     l = match_agent[k, m]
-                    i = n_tr_aug[0]
-                    n_tr_aug[0] += 1
-                    tr_aug[i, 0] = k
-                    tr_aug[i, 1] = sk
-                    tr_aug[i, 2] = s[l]
-                    tr_aug[i, 3] = a
-                    tr_aug[i, 4] = r
-                    tr_aug[i, 5] = s_new[k]
-                    tr_aug[i, 6] = s_new[l]
-                    tr_aug[i, 7] = 1.0 if terminal else 0.0
+                    _record(rep_aug[k], rep_aug_n[k:k + 1], sk, s[l], a, r, s_new[k], s_new[l], term,
+                            match_row[k, m])
             elif sw_update_unaugmented:
-                i = n_tr_own[0]
-                n_tr_own[0] += 1
-                tr_own[i, 0] = k
-                tr_own[i, 1] = sk
-                tr_own[i, 2] = a
-                tr_own[i, 3] = r
-                tr_own[i, 4] = s_new[k]
-                tr_own[i, 5] = 1.0 if terminal else 0.0
+                _record(rep_own[k], rep_own_n[k:k + 1], sk, a, r, s_new[k], term, 0, 0, 0)
         for i in range(n):
             prev_s[i] = s[i]
         ep[EP_HAS_PREV] = 1
@@ -155,6 +265,140 @@ def _cq_segment_loop(
                     c += aug_state_n[i, j]
                 out_aug[e, i] = c
     return FINISHED
+
+
+@njit(cache=True, inline="always")
+def _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
+                 offsets, off_tgt, aug_tgt, h, h2, v):
+    """A pair just opened with ``aug_q[row] = Q_k(s_k)``: its offsets make the online and the target
+    network output exactly that copy (BEHAVIOUR.md 5: a new pair starts as a copy of ``Q_k``)."""
+    k, sk, sl = aug_meta[row, 0], aug_meta[row, 1], aug_meta[row, 2]
+    _trunk_value(t_w, t_sizes, g0 + k, act, onehot, own, other, n_states, k, sk, sl, h, h2, v)
+    for a in range(4):
+        offsets[row, a] = aug_q[row, a] - v[a]
+    _trunk_value(t_tgt_w, t_sizes, g0 + k, act, onehot, own, other, n_states, k, sk, sl, h, h2, v)
+    for a in range(4):
+        off_tgt[row, a] = aug_q[row, a] - v[a]
+        aug_tgt[row, a] = aug_q[row, a]
+
+
+@njit(cache=True)
+def open_pair(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+              act, onehot, own, other, g0, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt):
+    """Open ``(s_k, s_l)`` of agent ``k`` of one trial by hand, as the detector would (``q[k, sk]`` must
+    hold the current ``Q_k(s_k)``); the caller makes room first."""
+    width_max = 0
+    for i in range(t_sizes.shape[0]):
+        width_max = max(width_max, t_sizes[i])
+    h = np.empty(width_max, np.float32)
+    h2 = np.empty(width_max, np.float32)
+    v = np.empty(4, np.float32)
+    n_states = q.shape[1]
+    row = aug_used[0]
+    _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, 0, -1)
+    _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
+                 offsets, off_tgt, aug_tgt, h, h2, v)
+
+
+@njit(cache=True)
+def aug_row(aug_keys, aug_rows, k, sk, sl, n_states):
+    """Row of the open pair ``(s_k, s_l)`` of agent ``k``, or -1."""
+    return sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states))
+
+
+@njit(cache=True)
+def q_values(w, sizes, g, act, onehot, own, k, states, out):
+    """``out[i] = Q(states[i])`` of network ``g`` (agent ``k``'s features)."""
+    width_max = 0
+    for i in range(sizes.shape[0]):
+        width_max = max(width_max, sizes[i])
+    h = np.empty(width_max, np.float32)
+    h2 = np.empty(width_max, np.float32)
+    for i in range(states.shape[0]):
+        _q_value(w, sizes, g, act, onehot, own, k, states[i], h, h2, out[i])
+
+
+@njit(cache=True)
+def tabulate_pairs(n, t_w, t_sizes, b0, act, onehot, own, other, n_states, offsets, aug_meta, aug_used, out):
+    """``out[b, row] = B_k(s_k, s_l) + offsets[b, row]`` at every open pair of every trial ``b`` (the
+    hard target copy of ``Q_aug``, or its current values); trial ``b`` of these arrays is trial ``b0 + b``
+    of the stacked networks."""
+    width_max = 0
+    for i in range(t_sizes.shape[0]):
+        width_max = max(width_max, t_sizes[i])
+    h = np.empty(width_max, np.float32)
+    h2 = np.empty(width_max, np.float32)
+    v = np.empty(4, np.float32)
+    for b in range(aug_used.shape[0]):
+        for row in range(aug_used[b, 0]):
+            k, sk, sl = aug_meta[b, row, 0], aug_meta[b, row, 1], aug_meta[b, row, 2]
+            _trunk_value(t_w, t_sizes, (b0 + b) * n + k, act, onehot, own, other, n_states, k, sk, sl, h, h2, v)
+            for a in range(4):
+                out[b, row, a] = v[a] + offsets[b, row, a]
+
+
+# ---------------------------------------------------------------------------------------------
+# minibatches
+
+
+@njit(cache=True)
+def sample(rng, n, need, rep, rep_n, pre, pre_n, n_pre, sink, out_i, out_f, valid):
+    """Draw ``out_i.shape[1]`` rows for every network ``g`` (agent ``g % n`` of trial ``g // n``) with the
+    trial's stream: the first ``n_pre`` from the agent's kept prelearning rows ``pre[k, :pre_n[k]]``,
+    the rest from the network's ring buffer, once it holds ``need`` rows (``valid[g]``; otherwise
+    the rows are left pointing at state 0 and pair row ``sink``, and the caller weights them 0).
+    ``out_i``: the integer columns (every column but reward and terminal), ``out_f``: r, terminal."""
+    G, M = out_i.shape[0], out_i.shape[1]
+    cols = rep.shape[2]
+    for g in range(G):
+        b, k = g // n, g % n
+        size = min(rep_n[g], rep.shape[1])
+        valid[g] = rep_n[g] >= need
+        for m in range(M):
+            if not valid[g]:
+                for c in range(out_i.shape[2]):
+                    out_i[g, m, c] = 0
+                out_f[g, m, 0] = 0.0
+                out_f[g, m, 1] = 1.0
+                if cols > 5:
+                    out_i[g, m, 5] = sink
+                continue
+            if m < n_pre:
+                src = pre[k, rand_int(pre_n[k], rng[b])]
+            else:
+                src = rep[g, rand_int(size, rng[b])]
+            if cols > 5:  # s, sl, a, r, s2, sl2, terminal, row
+                out_i[g, m, 0] = int(src[0])
+                out_i[g, m, 1] = int(src[1])
+                out_i[g, m, 2] = int(src[2])
+                out_i[g, m, 3] = int(src[4])
+                out_i[g, m, 4] = int(src[5])
+                out_i[g, m, 5] = int(src[7])
+                out_f[g, m, 0] = src[3]
+                out_f[g, m, 1] = src[6]
+            else:  # s, a, r, s2, terminal
+                out_i[g, m, 0] = int(src[0])
+                out_i[g, m, 1] = int(src[1])
+                out_i[g, m, 2] = int(src[3])
+                out_f[g, m, 0] = src[2]
+                out_f[g, m, 1] = src[4]
+
+
+@njit(cache=True)
+def next_rows(n, aug_keys, aug_rows, n_states, batch_i, batch_f, sink, out):
+    """Pessimistic targets: the row of the pair ``(s'_k, s'_l)`` of each sampled augmented transition,
+    looked up when it is replayed (``sink`` where it is not open or the transition is terminal)."""
+    for g in range(batch_i.shape[0]):
+        b, k = g // n, g % n
+        for m in range(batch_i.shape[1]):
+            row = -1
+            if batch_f[g, m, 1] == 0.0:
+                row = sparse.lookup(aug_keys[b], aug_rows[b], _aug_key(k, batch_i[g, m, 3], batch_i[g, m, 4], n_states))
+            out[g, m] = sink if row < 0 else row
+
+
+# ---------------------------------------------------------------------------------------------
+# DQN acting: prelearning (one agent), independent, JSQ, JSAQ (one trial at a time)
 
 
 @njit(cache=True, inline="always")
@@ -184,6 +428,7 @@ def base_segment(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
         ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, loop_scratch(pos.shape[0]),
+        no_stream(),
     )
 
 
@@ -191,7 +436,7 @@ def base_segment(
 def _base_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
-        ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, scratch,
+        ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, scratch, rng,
 ):
     n = pos.shape[0]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
@@ -199,7 +444,7 @@ def _base_segment_loop(
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
-        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret)
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
         tgt = ep[EP_TARGET]
         for i in range(n):
             s[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -224,8 +469,8 @@ def _base_segment_loop(
             return NEED_VALUES
         ja = 0
         if mode == 2:
-            if np.random.random() < epsilon:
-                ja = rand_int(q.shape[2])
+            if uniform(rng) < epsilon:
+                ja = rand_int(q.shape[2], rng)
             else:
                 ja = greedy(q[0, codes[0]])
             rest = ja
@@ -234,8 +479,8 @@ def _base_segment_loop(
                 rest //= 4
         else:
             for k in range(n):
-                if np.random.random() < epsilon:
-                    actions[k] = rand_int(4)
+                if uniform(rng) < epsilon:
+                    actions[k] = rand_int(4, rng)
                 else:
                     actions[k] = greedy(q[k, codes[k]])
         for i in range(n):

@@ -21,10 +21,12 @@ from numba import njit
 from deepcq import numba_cache
 from deepcq.detector import push, significant
 from deepcq.envs.dynamics import joint_step_into, local_state
+from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
 
 
-_previous_cache = numba_cache.key_on(__name__, "deepcq.detector", "deepcq.envs.dynamics", "deepcq.tabular.sparse")
+_previous_cache = numba_cache.key_on(__name__, "deepcq.detector", "deepcq.envs.dynamics", "deepcq.tabular.sparse",
+                                     "deepcq.streams")
 
 # status codes of the multi-agent loops
 FINISHED, NEED_AUG_ROWS, NEED_W2_ROWS = 0, 1, 2
@@ -61,8 +63,8 @@ def row_max(q):
 
 
 @njit(cache=True, inline="always")
-def rand_int(n):
-    return min(int(np.random.random() * n), n - 1)
+def rand_int(n, rng):
+    return min(int(uniform(rng) * n), n - 1)
 
 
 @njit(cache=True)
@@ -77,12 +79,12 @@ def loop_scratch(n):
 
 
 @njit(cache=True, inline="always")
-def place_random(n_cells, pos):
+def place_random(n_cells, pos, rng):
     """Agents and target on distinct random cells; returns the target cell."""
     n = pos.shape[0]
     k = 0
     while k <= n:
-        c = rand_int(n_cells)
+        c = rand_int(n_cells, rng)
         clash = False
         for j in range(k):
             if pos[j] == c:
@@ -96,12 +98,12 @@ def place_random(n_cells, pos):
 
 
 @njit(cache=True, inline="always")
-def start_episode(nbr, starts, target, random_placement, pos, active):
+def start_episode(nbr, starts, target, random_placement, pos, active, rng):
     """Reset positions; returns the episode's target cell."""
     for i in range(pos.shape[0]):
         active[i] = True
     if random_placement:
-        return place_random(nbr.shape[0], pos)
+        return place_random(nbr.shape[0], pos, rng)
     for i in range(pos.shape[0]):
         pos[i] = starts[i]
     return target
@@ -113,21 +115,21 @@ def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement,
     """Single-agent Q-learning (BEHAVIOUR.md 4), recording the last rewards of every (s, a)."""
     _prelearn_loop(nbr, cell_rc, height, width, np.full(1, start, np.int64), np.full(1, goal, np.int64), target,
                    random_placement, rewards, max_steps, episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out,
-                   np.empty(1, np.int64), np.empty(1, np.bool_), loop_scratch(1))
+                   np.empty(1, np.int64), np.empty(1, np.bool_), loop_scratch(1), no_stream())
 
 
 @njit(cache=True, _nrt=False)
 def _prelearn_loop(nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
-                   episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out, pos, active, scratch):
+                   episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out, pos, active, scratch, rng):
     actions, new_pos, reward, collided, scratch_i, scratch_b = scratch[2], scratch[5], scratch[6], scratch[7], scratch[8], scratch[9]
     n_actions = q.shape[1]
     for ep in range(episodes):
-        tgt = start_episode(nbr, starts, target, random_placement, pos, active)
+        tgt = start_episode(nbr, starts, target, random_placement, pos, active, rng)
         t = 0
         while True:
             s = local_state(cell_rc, height, width, pos[0], tgt)
-            if np.random.random() < epsilon:
-                a = rand_int(n_actions)
+            if uniform(rng) < epsilon:
+                a = rand_int(n_actions, rng)
             else:
                 a = greedy(q[s])
             actions[0] = a
@@ -179,10 +181,10 @@ def table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys):
 
 
 @njit(cache=True, inline="always")
-def begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret):
+def begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng):
     """Start a new episode in the episode state ``ep`` unless one is running."""
     if ep[EP_RUNNING] == 0:
-        ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active)
+        ep[EP_TARGET] = start_episode(nbr, starts, target, random_placement, pos, active, rng)
         ep[EP_T] = 0
         ep[EP_COLLISIONS] = 0
         ep[EP_HAS_PREV] = 0
@@ -208,10 +210,10 @@ def finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_colli
 
 
 @njit(cache=True, inline="always")
-def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                  n_match, match_agent, match_row):
-    """BEHAVIOUR.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
-    n, n_states, n_actions = s.shape[0], q.shape[1], q.shape[2]
+def find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match_agent, match_row):
+    """BEHAVIOUR.md 5 step 1 for a playing agent ``k``: the other agents whose local state makes an
+    augmented pair with ``s_k`` (one per distinct ``s_l``), and the pairs' rows."""
+    n = s.shape[0]
     n_match[k] = 0
     if aug_state_n[k, s[k]] > 0:
         for l in range(n):
@@ -228,17 +230,32 @@ def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, ep
                 match_agent[k, n_match[k]] = l
                 match_row[k, n_match[k]] = row
                 n_match[k] += 1
+
+
+@njit(cache=True, inline="always")
+def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng):
+    """BEHAVIOUR.md 5 step 2 for agent ``k`` once its matches are known: epsilon-greedy (or greedy with
+    G) on ``Q_k`` without a match, epsilon-greedy on one matched pair's ``Q_aug`` otherwise."""
+    n_actions = q.shape[2]
     was_greedy[k] = False
     if n_match[k] == 0:
-        if sw_greedy or np.random.random() >= epsilon:
+        if sw_greedy or uniform(rng) >= epsilon:
             actions[k] = greedy(q[k, s[k]])
             was_greedy[k] = True
         else:
-            actions[k] = rand_int(n_actions)
-    elif np.random.random() < epsilon:
-        actions[k] = rand_int(n_actions)
+            actions[k] = rand_int(n_actions, rng)
+    elif uniform(rng) < epsilon:
+        actions[k] = rand_int(n_actions, rng)
     else:
-        actions[k] = greedy(aug_q[match_row[k, rand_int(n_match[k])]])
+        actions[k] = greedy(aug_q[match_row[k, rand_int(n_match[k], rng)]])
+
+
+@njit(cache=True, inline="always")
+def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
+                  n_match, match_agent, match_row, rng):
+    """BEHAVIOUR.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
+    find_matches(k, s, aug_keys, aug_rows, aug_state_n, q.shape[1], n_match, match_agent, match_row)
+    pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng)
 
 
 @njit(cache=True, inline="always")
@@ -316,7 +333,7 @@ def cq_run(
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
         q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
-        out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]),
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]), no_stream(),
     )
 
 
@@ -326,7 +343,7 @@ def _cq_loop(
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
         q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
-        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, rng,
 ):
     n = pos.shape[0]
     n_states = q.shape[1]
@@ -336,7 +353,7 @@ def _cq_loop(
         room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
         if room != FINISHED:
             return room
-        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret)
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
         tgt = ep[EP_TARGET]
         for i in range(n):
             s[i] = local_state(cell_rc, height, width, pos[i], tgt)
@@ -348,7 +365,7 @@ def _cq_loop(
                 actions[k] = 0
                 continue
             choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                          n_match, match_agent, match_row)
+                          n_match, match_agent, match_row, rng)
         done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
                                    scratch_i, scratch_b)
         ep[EP_T] += 1
@@ -422,7 +439,7 @@ def baseline_run(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         mode, epsilon, alpha, gamma, episode_begin, episode_end, q,
         out_steps, out_truncated, out_collisions, out_returns,
-        np.empty(n, np.int64), np.empty(n, np.bool_), np.zeros(n, np.float64), loop_scratch(n),
+        np.empty(n, np.int64), np.empty(n, np.bool_), np.zeros(n, np.float64), loop_scratch(n), no_stream(),
     )
 
 
@@ -431,14 +448,14 @@ def _baseline_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         mode, epsilon, alpha, gamma, episode_begin, episode_end, q,
         out_steps, out_truncated, out_collisions, out_returns,
-        pos, active, ret, scratch,
+        pos, active, ret, scratch, rng,
 ):
     n = pos.shape[0]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
     base = nbr.shape[0] if not random_placement else (2 * height - 1) * (2 * width - 1)
     for e in range(episode_begin, episode_end):
-        tgt = start_episode(nbr, starts, target, random_placement, pos, active)
+        tgt = start_episode(nbr, starts, target, random_placement, pos, active, rng)
         t = 0
         n_coll = 0
         for i in range(n):
@@ -449,8 +466,8 @@ def _baseline_loop(
                 codes[i] = s[i] if random_placement else pos[i]
             j = joint_code(codes, base)
             if mode == 2:
-                if np.random.random() < epsilon:
-                    ja = rand_int(q.shape[2])
+                if uniform(rng) < epsilon:
+                    ja = rand_int(q.shape[2], rng)
                 else:
                     ja = greedy(q[0, j])
                 rest = ja
@@ -460,8 +477,8 @@ def _baseline_loop(
             else:
                 for k in range(n):
                     sk = s[k] if mode == 0 else j
-                    if np.random.random() < epsilon:
-                        actions[k] = rand_int(4)
+                    if uniform(rng) < epsilon:
+                        actions[k] = rand_int(4, rng)
                     else:
                         actions[k] = greedy(q[k, sk])
             for i in range(n):

@@ -74,7 +74,7 @@ def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
     ("no_such_key=1", "unknown config key 'no_such_key'"),
     ("env=atlantis", "Could not find 'env/atlantis'"),
     ("max_steps=0", "max_steps must be a positive integer, got 0"),
-    ("backend=mlp backend.features=pixels", "mlp.features must be one of onehot, coords, got 'pixels'"),
+    ("backend=mlp backend.features=pixels", "backend.features must be one of onehot, coords, got 'pixels'"),
 ])
 def test_bad_values_fail_with_one_line(tmp_path, override, expected):
     proc = train(tmp_path, "experiment=quick", *override.split(), check=False)

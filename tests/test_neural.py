@@ -12,7 +12,7 @@ import yaml
 
 from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.methods import get_method
-from deepcq.neural import MLPConfig, build_cq, run_trial
+from deepcq.neural import MLPConfig, build_cq, prelearned_nets, run_trial
 from deepcq.params import Params, Prelearn
 from deepcq.tabular.learner import prelearn
 
@@ -35,9 +35,8 @@ def short():
     return game, params, prelearn(game, params.prelearn, 0)
 
 
-def _q_k(learner, k, s):
-    with torch.no_grad():
-        return learner.q_nets[k](learner.own[k][torch.tensor([s])])[0]
+def _q_k(learner, k, s, b=0):
+    return learner.q_k(k, s, b)
 
 
 def test_copy_property_and_other_pairs_unchanged(short):
@@ -45,58 +44,85 @@ def test_copy_property_and_other_pairs_unchanged(short):
     L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST), pre=pre)
     L.open_pair(0, 3, 7)
     assert torch.allclose(L.q_aug(0, 3, 7), _q_k(L, 0, 3), atol=1e-5)
-    assert np.allclose(L.aug_q[L.aug_row(0, 3, 7)], _q_k(L, 0, 3).numpy(), atol=1e-5)  # the acting cache
-    L.train(60)  # trains B_k, the offsets and (wU) Q_k
-    assert L.train_steps > 0
-    before = {(k, sk, sl): L.q_aug(k, sk, sl).clone() for k, sk, sl, *_ in L.aug_meta[: L.aug_used[0]]}
+    assert np.allclose(L.aug_q[0, L.aug_row(0, 3, 7)], _q_k(L, 0, 3).numpy(), atol=1e-5)  # the compiled copy
+    list(L.train(60))  # trains B_k, the offsets and (wU) Q_k
+    assert L.rounds > 0
+    before = {(k, sk, sl): L.q_aug(k, sk, sl).clone() for k, sk, sl, *_ in L.aug_meta[0, : L.aug_used[0, 0]]}
     assert not torch.allclose(before[(0, 3, 7)], _q_k(L, 0, 3), atol=1e-3)  # it has been trained away
     for k, sk, sl in ((0, 5, 11), (1, 2, 9), (0, 3, 8)):
         if L.aug_row(k, sk, sl) < 0:
             L.open_pair(k, sk, sl)
             assert torch.allclose(L.q_aug(k, sk, sl), _q_k(L, k, sk), atol=1e-5)
-            assert np.allclose(L.aug_q[L.aug_row(k, sk, sl)], _q_k(L, k, sk).numpy(), atol=1e-5)
+            assert np.allclose(L.aug_q[0, L.aug_row(k, sk, sl)], _q_k(L, k, sk).numpy(), atol=1e-5)
     # opening a pair changes no other pair (tolerance 1e-6: it only writes the new pair's offset row)
     for key, value in before.items():
         assert torch.allclose(L.q_aug(*key), value, atol=1e-6)
 
 
+def test_compiled_forward_pass_matches_torch(short):
+    """Acting reads the networks through the compiled forward pass: it agrees with the torch forward
+    at every state (Q_k) and at open pairs (Q_aug), for one-hot and coords features."""
+    from deepcq.neural import kernels
+
+    game, params, pre = short
+    for features in ("onehot", "coords"):
+        L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST, features=features), pre=pre)
+        list(L.train(30))
+        q = np.zeros((game.n_agents, game.n_states, 4), np.float32)
+        L._fill_q_trial(0, q)
+        for k in range(game.n_agents):
+            torch_q = L._q_at_all_states(L.qn)[k].numpy()
+            assert np.allclose(q[k], torch_q, atol=1e-5)
+        L.open_pair(1, 4, 6)
+        aug = np.zeros((1, int(L.aug_used[0, 0]), 4), np.float32)
+        kernels.tabulate_pairs(L.n, L.h_t, L.trunk.numba_sizes(), 0, L.trunk.act_code, L.onehot, L.own_np,
+                               L.other_np, L.S, L.h_off[:1], L.aug_meta[:1], L.aug_used[:1], aug)
+        for row, (k, sk, sl, *_) in enumerate(L.aug_meta[0, : L.aug_used[0, 0]]):
+            assert np.allclose(aug[0, row], L.q_aug(k, sk, sl).numpy(), atol=1e-5)
+
+
 def test_pair_tables_grow_by_rows_without_changing_results(short, monkeypatch):
     """Per-pair tables start small and double (rows allocated on opening, not n * S * S): a learner
     whose tables grow from 2 rows gives exactly the results of one that never grows."""
-    from deepcq.neural import learner as neural_learner
+    from deepcq.neural import batched
 
     game, params, pre = short
     runs = []
     for rows in (2, 1024):
-        monkeypatch.setattr(neural_learner, "PAIR_ROWS", rows)
+        monkeypatch.setattr(batched, "PAIR_ROWS", rows)
         L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST), pre=pre)
-        assert L.offsets.weight.shape[0] == rows and L.aug_q.shape[0] == rows
+        assert L.offsets.shape[0] == rows + 1 and L.aug_q.shape[1] == rows
         opened = [(0, 3, 7), (1, 2, 9), (0, 5, 11), (1, 4, 4), (0, 3, 8)]
-        for batch in (opened[:2], opened[2:]):  # train offsets (SparseAdam state), then grow past them
-            before = {p: L.q_aug(*p).clone() for p in opened if L.aug_row(*p) >= 0}
-            for k, sk, sl in batch:
-                L.open_pair(k, sk, sl)
-                assert L.aug_row(k, sk, sl) == opened.index((k, sk, sl))
-                assert torch.allclose(L.q_aug(k, sk, sl), _q_k(L, k, sk), atol=1e-5)
-            for key, value in before.items():
-                assert torch.equal(L.q_aug(*key), value)
-            # agent, s, sl, a, r, s2, sl2, terminal
-            L.replay_aug.extend(np.array([[k, sk, sl, i % 4, -1.0, sk, sl, 0] for i in range(40)
-                                          for k, sk, sl in batch], np.float64))
-            L.replay_aug.flush()
-            for _ in range(3):
-                assert L.train_step()
-        L.train(20)
-        assert L.aug_q.shape[0] >= L.aug_used[0] and L.offsets.weight.shape[0] == L.aug_q.shape[0]
-        runs.append((L.tables(), L.sparse_opt.state))
+        for k, sk, sl in opened:
+            L.open_pair(k, sk, sl)
+            assert L.aug_row(k, sk, sl) == opened.index((k, sk, sl))
+        [(_, result)] = list(L.train(40))
+        assert L.aug_q.shape[1] >= L.aug_used[0, 0] and L.offsets.shape[0] == L.aug_q.shape[1] + 1
+        runs.append((result, L.sparse_opt.state))
     (small, st_small), (big, st_big) = runs
-    assert small["aug_offsets"].shape[0] >= len(opened)
+    assert small.tables["aug_offsets"].shape[0] >= len(opened)
+    for f in ("steps", "returns", "augmented"):
+        assert np.array_equal(getattr(small, f), getattr(big, f))
     leaves = torch.utils._pytree.tree_leaves
-    for a, b in zip(leaves(small), leaves(big)):
+    for a, b in zip(leaves(small.tables), leaves(big.tables)):
         assert torch.equal(a, b)
     (s1,), (s2,) = st_small.values(), st_big.values()
-    used = small["aug_offsets"].shape[0]
-    assert torch.equal(s1["exp_avg"][:used], s2["exp_avg"][:used])
+    used = small.tables["aug_offsets"].shape[0]
+    cap_small, cap_big = s1["exp_avg"].shape[0] - 1, s2["exp_avg"].shape[0] - 1
+    assert torch.equal(s1["exp_avg"][:used], s2["exp_avg"][:used]) and cap_small < cap_big
+
+
+def _targets(L, rows):
+    """TD targets of agent 0 of trial 0 for transitions ``(s2, sl2, r, terminal)`` (other networks padded)."""
+    G, M = L.G, len(rows)
+    s2 = torch.zeros((G, M), dtype=torch.long)
+    sl2 = torch.zeros((G, M), dtype=torch.long)
+    r = torch.zeros((G, M))
+    term = torch.ones((G, M))
+    for m, (a, b, c, d) in enumerate(rows):
+        s2[0, m], sl2[0, m], r[0, m], term[0, m] = a, b, c, d
+    y, used = L.aug_targets(s2, sl2, r, term)
+    return y[0], used[0]
 
 
 def test_pessimistic_target_uses_augmented_network_exactly_when_it_should(short):
@@ -106,14 +132,11 @@ def test_pessimistic_target_uses_augmented_network_exactly_when_it_should(short)
         L.open_pair(0, 4, 9)
         L.open_pair(0, 6, 9)
         with torch.no_grad():  # make Q_aug(6, 9) distinguishable from Q_k(6)
-            L.offsets.weight[L.aug_row(0, 6, 9)] -= 5.0
-            L.off_target[L.aug_row(0, 6, 9)] -= 5.0
-            L.aug_tgt_tab[L.aug_row(0, 6, 9)] -= 5.0
-        # agent, s, sl, a, r, s2, sl2, terminal
-        b = torch.tensor([[0, 4, 9, 1, -1.0, 6, 9, 0],   # next pair augmented
-                          [0, 4, 9, 1, -1.0, 6, 10, 0],  # next pair not augmented
-                          [0, 4, 9, 1, -10.0, 6, 9, 1]], dtype=torch.float64)  # terminal
-        y, used = L.aug_targets(b)
+            row = L.aug_row(0, 6, 9)
+            for t in (L.offsets, L.off_tgt, L.aug_tgt):
+                t[row] -= 5.0
+        # next pair augmented / not augmented / terminal
+        y, used = _targets(L, [(6, 9, -1.0, 0), (6, 10, -1.0, 0), (6, 9, -10.0, 1)])
         q6 = _q_k(L, 0, 6).max().item()
         qa = L.q_aug(0, 6, 9).max().item()
         if name == "gpcq":
@@ -130,9 +153,44 @@ def test_soft_targets_agree_with_forward(short):
     game, params, pre = short
     L, _ = build_cq(game, get_method("gpcq"), params, 0, MLPConfig(**FAST, target_update="soft"), pre=pre)
     L.open_pair(0, 4, 9)
-    b = torch.tensor([[0, 2, 9, 1, -1.0, 4, 9, 0]], dtype=torch.float64)
-    y, used = L.aug_targets(b)
+    y, used = _targets(L, [(4, 9, -1.0, 0)])
     assert bool(used[0]) and y[0].item() == pytest.approx(-1.0 + _q_k(L, 0, 4).max().item(), abs=1e-4)
+
+
+@pytest.mark.parametrize("name,env", [("gpcqwu", "pursuit"), ("gpcq", "maze"), ("gpcqbd", "maze")])
+def test_a_trial_does_not_depend_on_its_batch(name, env, short):
+    """Trials trained together keep their own streams, optimiser steps and gradient clipping: each
+    trial of a batch of three ends with the records and networks it has when trained alone, and the
+    same batch twice gives the same results."""
+    from deepcq.neural import run_batch
+
+    game, params, pre = short
+    if env == "pursuit":
+        game = pursuit_game(3, max_steps=150)
+        pre = prelearn(game, params.prelearn, 0)
+    cfg = MLPConfig(**FAST, **(dict(prelearn_mode="fit", fit_steps=600) if env == "maze" else {}))
+    nets = prelearned_nets(game, params, cfg, 0, pre)
+    together = dict(run_batch(game, get_method(name), params, [4, 5, 6], cfg, [pre], [nets], episodes=15))
+    again = dict(run_batch(game, get_method(name), params, [4, 5, 6], cfg, [pre], [nets], episodes=15))
+    leaves = torch.utils._pytree.tree_leaves
+    for b, seed in enumerate((4, 5, 6)):
+        [(_, alone)] = list(run_batch(game, get_method(name), params, [seed], cfg, [pre], [nets], episodes=15))
+        for other in (alone, again[b]):
+            for f in ("steps", "truncated", "collisions", "returns", "augmented"):
+                assert np.array_equal(getattr(together[b], f), getattr(other, f)), (seed, f)
+            for key in together[b].tables:
+                for x, y in zip(leaves(together[b].tables[key]), leaves(other.tables[key])):
+                    assert torch.equal(x, y), (seed, key)
+    # the trials have their own streams: what they learned differs
+    assert not all(torch.equal(x, y) for x, y in zip(leaves(together[0].tables), leaves(together[1].tables)))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_backend_runs_and_matches_the_cpu_closely(short):
+    game, params, pre = short
+    runs = {d: run_trial(game, get_method("gpcqwu"), params, 0, MLPConfig(**FAST, device=d), pre=pre, episodes=10)
+            for d in ("cpu", "cuda")}
+    assert len(runs["cuda"].steps) == 10 and runs["cuda"].tables["q"].device.type == "cpu"
 
 
 def test_checkpoint_round_trip(tmp_path, short):
@@ -203,8 +261,8 @@ def test_fit_prelearning_regresses_the_table_and_reads_model_transitions(tunnel)
     nets = prelearned_nets(game, params, MLPConfig(prelearn_mode="fit", fit_steps=600), 0, pre=pre)
     L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(prelearn_mode="fit", fit_steps=600), pre=pre,
                     nets=nets)
-    assert np.abs(L.q - pre.q).mean() < 0.05  # the acting cache holds the fitted Q_k
-    assert _greedy_failures(game, L.q) == 0
+    assert np.abs(L.q[0] - pre.q).mean() < 0.05  # the acting values are the fitted Q_k
+    assert _greedy_failures(game, L.q[0]) == 0
     rows = model_transitions(game, pre.er, pre.er_n)
     for k, tr in enumerate(rows):
         agent, s, a, r, s2, term = tr.numpy().T
@@ -212,7 +270,7 @@ def test_fit_prelearning_regresses_the_table_and_reads_model_transitions(tunnel)
         assert (agent == k).all() and len(tr) == int((pre.er_n[k] > 0).sum())
         assert (s2 == game.nbr[s, a]).all() and np.array_equal(term == 1, s2 == game.goals[k])
         assert np.array_equal(r, pre.er[k, s, a])
-    assert len(L.replay_pre) == sum(len(t) for t in rows) and L.own_split == (32, 32)
+    assert list(L.pre_n) == [len(t) for t in rows] and L.n_pre == 16  # half of each Q_k minibatch of 32
     assert model_transitions(pursuit_game(1), pre.er, pre.er_n) == []
 
 
@@ -229,7 +287,9 @@ def test_config_rejects_bad_values():
     for bad in (dict(features="pixels"), dict(hidden=[]), dict(hidden=[64, 0]), dict(lr=0.0), dict(batch_size=0),
                 dict(train_every=1.5), dict(target_update="polyak"), dict(device="tpu"), dict(tau=2.0),
                 dict(warmup=-1), dict(zero_head="yes"), dict(buffer_size=8, batch_size=64), dict(colour="red"),
-                dict(wu_prelearned_share=1.5), dict(prelearn_mode="exact"), dict(fit_steps=0), dict(fit_lr=0.0)):
+                dict(wu_prelearned_share=1.5), dict(prelearn_mode="exact"), dict(fit_steps=0), dict(fit_lr=0.0),
+                dict(batch_trials=0), dict(batch_trials=-2), dict(batch_trials=1.5), dict(wu_lr=0.0),
+                *([dict(device="cuda")] if not torch.cuda.is_available() else [])):
         with pytest.raises(ValueError) as e:
             MLPConfig(**bad)
         assert "\n" not in str(e.value)

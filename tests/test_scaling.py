@@ -102,7 +102,7 @@ def test_learning_bench_mlp_fit_and_options(tmp_path, capsys):
     assert recs[0]["steps_mean"] >= recs[0]["optimum"]
     with pytest.raises(SystemExit) as e:
         bench.main(["learning", "--mlp-option", "colour=red"])
-    assert e.value.code == 2 and "unknown mlp option 'colour'" in capsys.readouterr().err
+    assert e.value.code == 2 and "unknown backend option 'colour'" in capsys.readouterr().err
 
 
 def test_plain_bench_is_unchanged_by_the_subcommands():

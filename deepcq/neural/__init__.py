@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import logging
+import os
 import time
 from pathlib import Path
 
@@ -20,11 +20,9 @@ from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
 
-# torchrl logs every storage it creates at INFO; a run's console shows it only when asked for
-# (DEEPCQ_TORCHRL_LOG=INFO, or configure the "torchrl" logger)
-import os as _os  # noqa: E402
-
-logging.getLogger("torchrl").setLevel(_os.environ.get("DEEPCQ_TORCHRL_LOG", "WARNING"))
+# torchrl logs every storage it creates at INFO; its own switch, read when it is first imported,
+# keeps a run's console quiet unless asked for (RL_LOGGING_LEVEL=INFO)
+os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
 
 __all__ = ["MLPConfig", "PrelearnedNets", "run_trial", "run_batch", "build_cq", "build_batch", "prelearned_nets",
            "cached_prelearned_nets"]

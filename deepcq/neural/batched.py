@@ -129,7 +129,6 @@ class BatchedCQ:
         self.batch_own_f = np.zeros((G, M, 2), np.float32)
         self.valid_aug = np.zeros(G, np.bool_)
         self.valid_own = np.zeros(G, np.bool_)
-        self.row2 = np.zeros((G, M), np.int64)
         self.g_index = torch.arange(G, device=device)
         self.trial_of = torch.arange(G, device=device) // n
         self.rounds = 0
@@ -289,6 +288,32 @@ class BatchedCQ:
         """Flat offset rows of per-trial pair ``rows`` ``[G, M]``."""
         return self.trial_of[:, None] * (self.cap + 1) + rows
 
+    @torch.no_grad()
+    def aug_targets(self, s2, sl2, r, term) -> tuple[torch.Tensor, torch.Tensor]:
+        """TD targets of augmented transitions ``[G, M]`` (network ``g``'s rows are agent ``g % n``'s of
+        trial ``g // n``) and where they bootstrap from ``Q_aug``: P on, the next pair ``(s'_k, s'_l)``
+        open when the transition is replayed, not terminal; otherwise from ``Q_k``'s target."""
+        if self.wu and not self.hard:
+            own_next = self.q_tgt.forward(self._first(self.q_tgt, [s2]))
+        else:
+            own_next = torch.gather(self.q_tgt_tab, 1, s2.unsqueeze(2).expand(-1, -1, 4))
+        nxt = own_next.max(dim=2).values
+        use_aug = torch.zeros_like(s2, dtype=torch.bool)
+        if self.method.pessimistic:
+            sink = self.cap
+            keys = torch.stack([s2, sl2], dim=2).cpu().numpy()
+            row2 = np.empty(s2.shape, np.int64)
+            kernels.next_rows(self.n, self.aug_keys, self.aug_rows, self.S, keys, (term != 0).cpu().numpy(), sink, row2)
+            row2 = self._t(row2)
+            flat2 = self._rows(row2)
+            if self.hard:
+                aug_next = self.aug_tgt[flat2]
+            else:
+                aug_next = self._trunk(s2, sl2, target=True) + self.off_tgt[flat2]
+            use_aug = row2 != sink
+            nxt = torch.where(use_aug, aug_next.max(dim=2).values, nxt)
+        return r + self.params.gamma * (1.0 - term) * nxt, use_aug
+
     def train_step(self) -> None:
         cfg, gamma, n, B = self.cfg, self.params.gamma, self.n, self.B
         M = cfg.batch_size
@@ -299,24 +324,11 @@ class BatchedCQ:
         sk, sl, a, s2, sl2, row = bi.unbind(2)
         r, term = bf.unbind(2)
         valid = self._t(self.valid_aug).float()
-        with torch.no_grad():
-            if self.wu and not self.hard:
-                own_next = self.q_tgt.forward(self._first(self.q_tgt, [s2]))
-            else:
-                own_next = torch.gather(self.q_tgt_tab, 1, s2.unsqueeze(2).expand(-1, -1, 4))
-            nxt = own_next.max(dim=2).values
-            if self.method.pessimistic:
-                kernels.next_rows(n, self.aug_keys, self.aug_rows, self.S, self.batch_aug_i, self.batch_aug_f, sink,
-                                  self.row2)
-                row2 = self._t(self.row2)
-                flat2 = self._rows(row2)
-                if self.hard:
-                    aug_next = self.aug_tgt[flat2]
-                else:
-                    aug_next = self._trunk(s2, sl2, target=True) + self.off_tgt[flat2]
-                nxt = torch.where(row2 != sink, aug_next.max(dim=2).values, nxt)
-            y = r + gamma * (1.0 - term) * nxt
-        off = torch.nn.functional.embedding(self._rows(row), self.offsets, sparse=self.sparse_opt is not None)
+        y, _ = self.aug_targets(s2, sl2, r, term)
+        flat_rows = self._rows(row)
+        off = self.offsets.detach()[flat_rows]
+        if self.sparse_opt is not None:
+            off.requires_grad_(True)
         q = self._trunk(sk, sl) + off
         err = (q.gather(2, a.unsqueeze(2)).squeeze(2) - y)
         sse = _loss(cfg, err).sum(1) * valid
@@ -342,6 +354,8 @@ class BatchedCQ:
         if self.sparse_opt is not None:
             self.sparse_opt.zero_grad(set_to_none=True)
         per_trial.sum().backward()
+        if self.sparse_opt is not None:
+            self.offsets.grad = self._row_grads(flat_rows, off.grad)
         if cfg.grad_clip > 0:
             self._clip(cfg.grad_clip)
         self.opt.step()
@@ -350,6 +364,16 @@ class BatchedCQ:
         self.rounds += 1
         self._sync_targets()
         self._pull()
+
+    def _row_grads(self, rows: torch.Tensor, per_sample: torch.Tensor) -> torch.Tensor:
+        """The offsets' sparse gradient: each sampled row's sample gradients summed in sample order
+        (``index_add_``), so a row's sum does not depend on the other trials' rows the way
+        ``coalesce()``'s summation order of duplicates does."""
+        unique, inverse = torch.unique(rows.view(-1), sorted=True, return_inverse=True)
+        summed = torch.zeros((len(unique), 4), dtype=per_sample.dtype, device=per_sample.device)
+        summed.index_add_(0, inverse, per_sample.view(-1, 4))
+        return torch.sparse_coo_tensor(unique.unsqueeze(0), summed, self.offsets.shape, is_coalesced=True,
+                                       check_invariants=False)
 
     @torch.no_grad()
     def _clip(self, max_norm: float) -> None:

@@ -385,15 +385,17 @@ def sample(rng, n, need, rep, rep_n, pre, pre_n, n_pre, sink, out_i, out_f, vali
 
 
 @njit(cache=True)
-def next_rows(n, aug_keys, aug_rows, n_states, batch_i, batch_f, sink, out):
-    """Pessimistic targets: the row of the pair ``(s'_k, s'_l)`` of each sampled augmented transition,
-    looked up when it is replayed (``sink`` where it is not open or the transition is terminal)."""
-    for g in range(batch_i.shape[0]):
+def next_rows(n, aug_keys, aug_rows, n_states, next_pairs, terminal, sink, out):
+    """Pessimistic targets: the row of the pair ``next_pairs[g, m] = (s'_k, s'_l)`` of each sampled
+    augmented transition, looked up when it is replayed (``sink`` where it is not open or the
+    transition is terminal)."""
+    for g in range(next_pairs.shape[0]):
         b, k = g // n, g % n
-        for m in range(batch_i.shape[1]):
+        for m in range(next_pairs.shape[1]):
             row = -1
-            if batch_f[g, m, 1] == 0.0:
-                row = sparse.lookup(aug_keys[b], aug_rows[b], _aug_key(k, batch_i[g, m, 3], batch_i[g, m, 4], n_states))
+            if not terminal[g, m]:
+                row = sparse.lookup(aug_keys[b], aug_rows[b], _aug_key(k, next_pairs[g, m, 0], next_pairs[g, m, 1],
+                                                                    n_states))
             out[g, m] = sink if row < 0 else row
 
 

@@ -13,13 +13,13 @@ once on a tiny budget first, so compile and cache-load time are excluded; short 
 the median is reported.  The process is pinned to one CPU (the loops are single-threaded anyway).
 
 Output (``--json PATH``): JSON lines, one record per measurement, with exactly the keys
-``method, env, backend, phase, agent_steps, seconds, agent_steps_per_s``.  ``backend`` is
+``method, env, backend, phase, trials, agent_steps, seconds, agent_steps_per_s``.  ``backend`` is
 ``"tabular"`` for the compiled loops and ``"tabular-python"`` for the same loops run as plain Python
 (``NUMBA_DISABLE_JIT=1`` in a subprocess) on the first episodes of the same seed; the table prints
 the two side by side with the speed-up, measured on those same episodes.
 
-Backends are functions in :data:`BACKENDS` (``name -> fn(games, methods, options) -> records``);
-a neural backend (``mlp``) is added by registering one more function.
+Backends are functions in :data:`BACKENDS` (``name -> fn(games, methods, options) -> records``):
+``tabular`` and ``mlp`` (CQ family: ``--mlp-trials`` trials batched, ``trials`` in its records).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from deepcq.methods import CQ_FAMILY, METHODS, get_method
 from deepcq.params import Params, Prelearn
 from deepcq.tabular.learner import Prelearned, TrialResult, prelearn, run_baseline, run_cq
 
-RECORD_KEYS = ("method", "env", "backend", "phase", "agent_steps", "seconds", "agent_steps_per_s")
+RECORD_KEYS = ("method", "env", "backend", "phase", "trials", "agent_steps", "seconds", "agent_steps_per_s")
 PHASES = ("prelearn", "multi")
 DEFAULT_ENVS = ("isr", "cmu", "tunnel_to_goal")
 PRELEARN_METHOD = "cq-family"
@@ -51,10 +51,11 @@ TARGET_PER_S = 1_000_000  # multi-agent phase, CQ family, isr and cmu, one core
 TARGET_ENVS = ("isr", "cmu")
 
 
-def record(method: str, env: str, backend: str, phase: str, agent_steps: int, seconds: float) -> dict:
+def record(method: str, env: str, backend: str, phase: str, agent_steps: int, seconds: float, trials: int = 1) -> dict:
     if phase not in PHASES:
         raise ValueError(f"phase must be one of {PHASES}, got {phase!r}")
-    return {"method": method, "env": env, "backend": backend, "phase": phase, "agent_steps": int(agent_steps),
+    return {"method": method, "env": env, "backend": backend, "phase": phase, "trials": int(trials),
+            "agent_steps": int(agent_steps),
             "seconds": float(seconds), "agent_steps_per_s": float(agent_steps / seconds) if seconds > 0 else float("inf")}
 
 
@@ -209,15 +210,18 @@ WARMUP_EPISODES = 5  # untimed episodes before each mlp measurement
 
 
 def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespace) -> list[dict]:
-    """The neural backend: multi-agent phase (after neural prelearning, timed apart) on one thread."""
+    """The neural backend on one thread: the CQ family's multi-agent phase with ``--mlp-trials`` trials
+    batched (aggregate agent-steps of all trials over the batch's wall time), the baselines one trial,
+    and neural prelearning (DQN, once per game, timed apart)."""
     import torch
 
-    from deepcq.neural import MLPConfig, build_cq, prelearned_nets, run_trial
+    from deepcq.neural import MLPConfig, prelearned_nets, run_batch, run_trial
 
     torch.set_num_threads(1)
     config = MLPConfig()
     params = Params(prelearn=Prelearn(episodes=opts.prelearn_episodes))
-    episodes = opts.mlp_episodes
+    episodes, trials = opts.mlp_episodes, opts.mlp_trials
+    seeds = list(range(opts.seed, opts.seed + trials))
     records = []
     for env, game in games.items():
         pre = prelearn(game, params.prelearn, opts.seed) if any(get_method(m).prelearns for m in methods) else None
@@ -232,13 +236,29 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
                                           time.perf_counter() - t0))
                 # a short untimed run first: one-time costs (loading compiled loops, first calls into
                 # torch) are not part of the steady rate
-                build_cq(game, method, params, opts.seed, config, pre, nets)[0].train(WARMUP_EPISODES)
-                res = build_cq(game, method, params, opts.seed, config, pre, nets)[0].train(episodes)
+                list(run_batch(game, method, params, seeds[:2], config, [pre], [nets], episodes=WARMUP_EPISODES))
+                t0 = time.perf_counter()
+                results = [r for _, r in run_batch(game, method, params, seeds, config, [pre], [nets], episodes=episodes)]
+                seconds = time.perf_counter() - t0
+                records.append(record(m, env, "mlp", "multi", sum(r.agent_steps for r in results), seconds, trials))
             else:
                 run_trial(game, method, params, opts.seed, config, episodes=WARMUP_EPISODES)
                 res = run_trial(game, method, params, opts.seed, config, episodes=episodes)
-            records.append(record(m, env, "mlp", "multi", res.agent_steps, res.wall_s))
+                records.append(record(m, env, "mlp", "multi", res.agent_steps, res.wall_s))
     return records
+
+
+def ratios(records: list[dict]) -> list[str]:
+    """mlp over tabular agent-steps/s for every method and game measured with both in this run."""
+    tab = {(r["method"], r["env"]): r for r in records if r["backend"] == "tabular" and r["phase"] == "multi"}
+    out = []
+    for r in records:
+        t = tab.get((r["method"], r["env"]))
+        if r["backend"] == "mlp" and r["phase"] == "multi" and t is not None:
+            ratio = r["agent_steps_per_s"] / t["agent_steps_per_s"]
+            out.append(f"{r['method']} on {r['env']}: mlp ({r['trials']} trials) {_si(r['agent_steps_per_s'])} / tabular "
+                       f"{_si(t['agent_steps_per_s'])} agent-steps/s = 1/{1 / ratio:,.0f}")
+    return out
 
 
 #: backend name -> function(games, methods, options) -> records
@@ -316,6 +336,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--prelearn-episodes", type=int, default=10_000)
     ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BACKENDS))
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
+    ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp CQ-family measurement")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=5, help="repeat runs shorter than --min-seconds up to this often")
     ap.add_argument("--min-seconds", type=float, default=0.5)
@@ -334,6 +355,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         games = {e: game_by_name(e) for e in opts.envs}
         if opts.episodes is not None and opts.episodes < 1:
             raise ValueError(f"--episodes must be a positive integer, got {opts.episodes}")
+        if opts.mlp_trials < 1:
+            raise ValueError(f"--mlp-trials must be a positive integer, got {opts.mlp_trials}")
         if opts.prelearn_episodes < 1:
             raise ValueError(f"--prelearn-episodes must be a positive integer, got {opts.prelearn_episodes}")
         cpu = _pin_one_cpu(opts.cpu) if opts.pin else None
@@ -343,6 +366,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for backend in opts.backends:
         records += BACKENDS[backend](games, methods, opts)
     print(table(records))
+    for line in ratios(records):
+        print(line)
     if cpu is not None:
         print(f"pinned to CPU {cpu}")
     ok, msgs = target_check(records)

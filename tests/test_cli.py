@@ -75,6 +75,8 @@ def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
     ("env=atlantis", "Could not find 'env/atlantis'"),
     ("max_steps=0", "max_steps must be a positive integer, got 0"),
     ("backend=mlp backend.features=pixels", "backend.features must be one of onehot, coords, got 'pixels'"),
+    ("backend=mlp backend.batch_trials=0", "backend.batch_trials must be a positive integer or null"),
+    ("backend=mlp backend.batch_trials=-2", "backend.batch_trials must be a positive integer or null"),
 ])
 def test_bad_values_fail_with_one_line(tmp_path, override, expected):
     proc = train(tmp_path, "experiment=quick", *override.split(), check=False)
@@ -83,6 +85,45 @@ def test_bad_values_fail_with_one_line(tmp_path, override, expected):
     assert len(err) == 1, proc.stderr
     assert expected in err[0]
     assert "Traceback" not in proc.stderr
+
+
+def test_bad_mlp_settings_write_nothing(tmp_path):
+    import torch
+
+    bad = ["backend.batch_trials=0"] + ([] if torch.cuda.is_available() else ["backend.device=cuda"])
+    for i, override in enumerate(bad):
+        out = tmp_path / str(i)
+        proc = train(out, "experiment=quick", "backend=mlp", override, check=False)
+        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert not out.exists() or not any(out.iterdir()), sorted(out.iterdir())
+
+
+def test_batched_mlp_interrupt_and_resume_give_the_uninterrupted_records(tmp_path, monkeypatch):
+    """mlp trials train together; Ctrl-C keeps the trials of the batch that finished, and the resumed
+    run (the rest as a smaller batch) ends with the records of the uninterrupted run."""
+    from deepcq import neural
+
+    cfg = config("method=gpcqwu", "backend=mlp", "env=tunnel_to_goal", "experiment=quick", "trials=3",
+                 "episodes=30", "prelearn.episodes=300", "max_steps=200", "backend.prelearn_mode=fit",
+                 "backend.fit_steps=500", f"cache_dir={tmp_path / 'c'}", "progress=false")
+    full = runmod.run(cfg, tmp_path / "full", log=lambda *_: None)
+    assert full["complete"]
+    real = neural.run_batch
+
+    def cut(*args, **kw):
+        for n, item in enumerate(real(*args, **kw)):
+            if n == 1:
+                raise KeyboardInterrupt
+            yield item
+
+    monkeypatch.setattr(neural, "run_batch", cut)
+    with pytest.raises(SystemExit):
+        runmod.run(cfg, tmp_path / "cut", log=lambda *_: None)
+    assert json.loads((tmp_path / "cut" / "summary.json").read_text())["trials_done"] == 1
+    monkeypatch.setattr(neural, "run_batch", real)
+    resumed = runmod.run(dict(cfg, resume=True), tmp_path / "cut", log=lambda *_: None)
+    assert resumed["complete"] and resumed["trials_done"] == 3
+    assert (tmp_path / "cut" / "episodes.csv").read_bytes() == (tmp_path / "full" / "episodes.csv").read_bytes()
 
 
 def test_interrupt_keeps_finished_trials_and_resume_continues(tmp_path, monkeypatch):

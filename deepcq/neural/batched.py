@@ -14,6 +14,7 @@ its batch.
 from __future__ import annotations
 
 import time
+from collections import defaultdict
 
 import numpy as np
 import torch
@@ -29,7 +30,14 @@ from deepcq.streams import seeded
 from deepcq.tabular import sparse
 from deepcq.tabular.learner import Prelearned, TrialResult
 
-PAIR_ROWS = 1024  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
+#: arrays with one row per trial, and with one row per network, that a batch shrinks when trials finish
+PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
+             "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng", "status",
+             "q", "trial_ids")
+PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
+               "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
+PAIR_ROWS = 1024
+DROP_SHARE = 4  # finished trials leave the batch once they are a quarter of it (copying the rest costs time)  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
 GO = 5  # status of a trial that is to run its segment
 
 
@@ -113,6 +121,7 @@ class BatchedCQ:
         self.prev_s = np.zeros((B, n), np.int64)
         self.ret = np.zeros((B, n))
         self.rng = seeded(seeds)
+        self.trial_ids = np.arange(B)  # the trials still in the batch, as indices into ``seeds``
         self.status = np.full(B, GO, np.int64)
         self.t_crit = t_threshold(params.window, params.p_th)
         # replay rings, one per network: a trial's buffer_size split over its agents
@@ -235,6 +244,41 @@ class BatchedCQ:
             grown = [sparse.grown(self.w2_keys[b], self.w2_rows[b]) for b in range(self.B)]
             self.w2_keys = np.stack([g[0] for g in grown])
             self.w2_rows = np.stack([g[1] for g in grown])
+
+    @torch.no_grad()
+    def drop(self, keep: np.ndarray) -> None:
+        """Keep only the trials ``keep`` (a mask over the batch): finished trials stop costing compute.
+        A trial's results do not depend on its batch, so this changes none of theirs."""
+        kb = np.flatnonzero(keep)
+        kg = (kb[:, None] * self.n + np.arange(self.n)).ravel()
+        for name in PER_TRIAL:
+            setattr(self, name, getattr(self, name)[kb])
+        for name in PER_NETWORK:
+            setattr(self, name, getattr(self, name)[kg])
+        kg_t = torch.as_tensor(kg, device=self.device)
+        moved = {}
+        for net in (self.qn, self.trunk, self.trunk_tgt, self.q_tgt):
+            if net is not None:
+                moved.update(net.select(kg_t))
+        for group in self.opt.param_groups:
+            group["params"] = [moved[p] for p in group["params"]]
+        self.opt.state = defaultdict(dict, {moved[p]: {k: (v[kg_t] if v.dim() and v.shape[0] == self.G else v)
+                                                       for k, v in st.items()} for p, st in self.opt.state.items()})
+        self.q_tgt_tab = self.q_tgt_tab[kg_t]
+        kb_t = torch.as_tensor(kb, device=self.device)
+        rows = lambda t: t.view(self.B, self.cap + 1, 4)[kb_t].reshape(-1, 4)  # noqa: E731
+        self.offsets.grad = None
+        self.offsets.data = rows(self.offsets.data)
+        if self.sparse_opt is not None:
+            for st in self.sparse_opt.state.values():
+                for name in ("exp_avg", "exp_avg_sq"):
+                    if name in st:
+                        st[name] = rows(st[name])
+        self.off_tgt, self.aug_tgt = rows(self.off_tgt), rows(self.aug_tgt)
+        self.B, self.G = len(kb), len(kg)
+        self.g_index = torch.arange(self.G, device=self.device)
+        self.trial_of = self.g_index // self.n
+        self._views()
 
     # -- acting ---------------------------------------------------------------------------------
     def act(self, episodes: int, out) -> None:
@@ -419,21 +463,30 @@ class BatchedCQ:
         out = (np.zeros((B, episodes), np.int64), np.zeros((B, episodes), np.bool_), np.zeros((B, episodes), np.int64),
                np.zeros((B, episodes, n)), np.zeros((B, episodes, n), np.int64))
         self.ep[:, kernels.EP_INDEX] = 0
-        reported = np.zeros(B, np.int64)
-        done = np.zeros(B, np.bool_)
+        reported = 0
+        finished = np.zeros(B, np.bool_)  # reported, still in the batch
         t_last = time.perf_counter()
-        while not done.all():
+        while True:
             self.act(episodes, out)
             self.train_step()
             idx = self.ep[:, kernels.EP_INDEX]
-            if progress is not None and (idx > reported).any():
-                progress(int((idx - reported).sum()))
-            reported = idx.copy()
-            for b in np.flatnonzero((idx >= episodes) & ~done):
-                done[b] = True
+            if progress is not None and idx.sum() > reported:
+                progress(int(idx.sum() - reported))
+            reported = int(idx.sum())
+            done = idx >= episodes
+            for b in np.flatnonzero(done & ~finished):
                 now = time.perf_counter()
-                yield int(b), TrialResult(*(o[b].copy() for o in out), tables=self.tables(b), wall_s=now - t_last)
+                yield int(self.trial_ids[b]), TrialResult(*(o[b].copy() for o in out), tables=self.tables(b),
+                                                          wall_s=now - t_last)
                 t_last = now
+            if done.all():  # the learner keeps the last trials' state (for inspection)
+                return
+            finished |= done & ~finished
+            if finished.sum() >= max(1, self.B // DROP_SHARE):  # a quarter of the batch: stop computing them
+                out = tuple(o[~finished] for o in out)
+                reported -= int(idx[finished].sum())
+                self.drop(~finished)
+                finished = np.zeros(self.B, np.bool_)
 
     # -- one trial's view (tests, tools, checkpoints) --------------------------------------------
     def aug_row(self, k: int, s_k: int, s_l: int, b: int = 0) -> int:

@@ -75,6 +75,17 @@ class Stacked:
         return torch.baddbmm(b.unsqueeze(1), x, w)
 
     # -- torchrl MLP state dicts ---------------------------------------------------------------
+    @torch.no_grad()
+    def select(self, keep: torch.Tensor) -> dict:
+        """Keep only the networks ``keep`` (indices, in order); returns ``{old leaf: new leaf}`` so an
+        optimiser's parameters and state can follow."""
+        old = self.params
+        flat = torch.cat([t[keep].reshape(-1) for i in range(len(self.spans)) for t in self._views(i, self.flat)])
+        requires_grad = old[0].requires_grad
+        self.__init__(len(keep), self.sizes, self.activation, flat.device, requires_grad)
+        self.flat.copy_(flat)
+        return dict(zip(old, self.params))
+
     def grads(self) -> list[torch.Tensor]:
         return [p.grad for p in self.params]
 

@@ -64,11 +64,11 @@ class Stacked:
         G, n_in, width = w.shape
         M = rows[0].shape[1]
         base = torch.arange(G, device=w.device).unsqueeze(1) * n_in
-        table = w.view(G * n_in, width)
-        out = b.unsqueeze(1)
-        for r in rows:
-            out = out + table.index_select(0, (base + r).view(-1)).view(G, M, width)
-        return out
+        # one gather for every block: its backward is one index_add into one zeroed [G * in, width]
+        # buffer (one per block cost a zero fill of the whole first layer each)
+        idx = (base + torch.cat(rows, dim=1)).view(-1)
+        hot = w.view(G * n_in, width).index_select(0, idx).view(G, len(rows), M, width)
+        return b.unsqueeze(1) + (hot.sum(1) if len(rows) > 1 else hot[:, 0])
 
     def dense_first(self, x: torch.Tensor, flat: torch.Tensor | None = None) -> torch.Tensor:
         w, b = self.layer(0, flat)

@@ -32,7 +32,8 @@ from deepcq.reproduce import GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_do
 
 ROOT = Path(__file__).resolve().parents[1]
 BACKENDS = ("tabular", "mlp")
-WITHIN = 0.10  # the issue's tolerance: mlp final mean steps within 10 % of tabular
+WITHIN = 0.10  # the comparison's tolerance: mlp final mean steps within 10 % of tabular
+BOOTSTRAP = 2000  # resamples of the trials for the ratio's interval
 
 
 def run_dir(out: Path, method: str, game: str, backend: str, seed: int = 0) -> Path:
@@ -61,6 +62,31 @@ def run_one(method: str, game: str, backend: str, trials: int, out: str, extra: 
 def backend_overrides(extra: list[str], backend: str) -> list[str]:
     """The overrides for one backend: ``backend.*`` keys (the mlp settings) go to the mlp runs only."""
     return [o for o in extra if backend == "mlp" or not o.lstrip("+~").startswith("backend.")]
+
+
+def final_steps(d: Path, last: int = 100) -> np.ndarray:
+    """``[trials, last]``: the steps of the last ``last`` episodes of every finished trial."""
+    rows = []
+    for path in sorted((d / "trials").glob("trial_*.npz")):
+        with np.load(path) as z:
+            rows.append(z["steps"][-last:].astype(float))
+    return np.array(rows)
+
+
+def statistics(tab: np.ndarray, mlp: np.ndarray, seed: int = 0) -> tuple[float, tuple[float, float]]:
+    """Welch's t-test p-value of the trials' final means (mlp against tabular; the trial is the
+    independent unit) and a bootstrap 95 % interval of the ratio of the pooled means, resampling
+    trials within each backend."""
+    from scipy import stats
+
+    a, b = tab.mean(axis=1), mlp.mean(axis=1)
+    p = float(stats.ttest_ind(b, a, equal_var=False).pvalue) if len(a) > 1 and len(b) > 1 else float("nan")
+    rng = np.random.default_rng(seed)
+    ia = rng.integers(len(a), size=(BOOTSTRAP, len(a)))
+    ib = rng.integers(len(b), size=(BOOTSTRAP, len(b)))
+    ratios = b[ib].mean(axis=1) / a[ia].mean(axis=1)
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return p, (float(lo), float(hi))
 
 
 def trial_curves(d: Path, block: int = 100) -> np.ndarray:
@@ -96,10 +122,13 @@ def write_docs(args: dict) -> Path:
     lines += ["", "Final mean steps = mean and standard deviation of the steps of the last 100 episodes of every trial "
               "(BEHAVIOUR.md 6); the thesis's figure is the tabular one of its Table 5.3 (mazes) or 5.2 (pursuit; "
               "'–': the thesis printed '-', the agents rarely finished). 'within 10 %' compares the mlp mean with "
-              f"our tabular mean (|mlp / tabular - 1| <= {WITHIN:.2f}). Budgets are trials x episodes.", "",
+              f"our tabular mean (|mlp / tabular - 1| <= {WITHIN:.2f}). Budgets are trials x episodes. p: Welch's "
+              "t-test of the trials' final means (mlp against tabular); 95 % interval: of the ratio, bootstrapping "
+              f"the trials of each backend ({BOOTSTRAP:,} resamples). Truncated: share of the last 100 episodes "
+              "capped, tabular / mlp.", "",
               "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
-              "within 10 % | mlp truncated share | mlp agent-steps/s |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = {g: i for i, g in enumerate(GAMES)}
     found = sorted((p for p in out.glob("*/*-mlp-seed0/summary.json") if p.parent.parent.name in order),
                    key=lambda p: (order[p.parent.parent.name], p.parent.name))
@@ -113,11 +142,13 @@ def write_docs(args: dict) -> Path:
         t = thesis_steps(thesis, method, game)
         ratio = mlp["steps_mean"] / tab["steps_mean"]
         within = "yes" if abs(ratio - 1.0) <= WITHIN else "**no**"
+        p, (lo, hi) = statistics(final_steps(tab_dir), final_steps(path.parent))
         lines.append(
             f"| {game} | {method} | {'–' if t is None else f'{t[0]:.3g} ± {t[1]:.3g}'} | "
             f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
-            f"{ratio:.2f} | {within} | {mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} |")
+            f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
+            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} |")
         name = f"compare_{game}_{method}.png"
         curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
                                                             ("mlp", trial_curves(path.parent)))}

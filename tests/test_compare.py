@@ -45,3 +45,16 @@ def test_bad_arguments_one_line(arg, word, capsys, tmp_path):
     assert compare.main([arg, f"out={tmp_path}", f"docs={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and word in err and "\n" not in err
+
+
+def test_welch_p_value_and_bootstrap_interval_of_the_ratio():
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    tab = 10 + rng.normal(0, 1, (50, 100))
+    same = 10 + rng.normal(0, 1, (50, 100))
+    p, (lo, hi) = compare.statistics(tab, same)
+    assert p > 0.01 and lo < 1.0 < hi
+    slower = 12 + rng.normal(0, 1, (20, 100))
+    p, (lo, hi) = compare.statistics(tab, slower)
+    assert p < 1e-6 and 1.15 < lo < 1.2 < hi < 1.25

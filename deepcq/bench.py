@@ -241,11 +241,45 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
                 results = [r for _, r in run_batch(game, method, params, seeds, config, [pre], [nets], episodes=episodes)]
                 seconds = time.perf_counter() - t0
                 records.append(record(m, env, "mlp", "multi", sum(r.agent_steps for r in results), seconds, trials))
+                if opts.mlp_profile:
+                    profile_rounds(game, method, params, seeds, config, pre, nets)
             else:
                 run_trial(game, method, params, opts.seed, config, episodes=WARMUP_EPISODES)
                 res = run_trial(game, method, params, opts.seed, config, episodes=episodes)
                 records.append(record(m, env, "mlp", "multi", res.agent_steps, res.wall_s))
     return records
+
+
+def profile_rounds(game: Game, method, params: Params, seeds: list[int], config, pre, nets, rounds: int = 50) -> None:
+    """Where a round's time goes, in the steady state (after 50 untimed rounds): acting against training
+    (timers), and the training step's operations (``torch.profiler``), printed."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    from deepcq.neural import build_batch
+
+    learner, _ = build_batch(game, method, params, seeds, config, [pre], [nets])
+    B, n, big = len(seeds), game.n_agents, 10**6
+    out = (np.zeros((B, big), np.int64), np.zeros((B, big), np.bool_), np.zeros((B, big), np.int64),
+           np.zeros((B, big, n)), np.zeros((B, big, n), np.int64))
+    for _ in range(rounds):
+        learner.act(big, out)
+        learner.train_step()
+    acting = training = 0.0
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        learner.act(big, out)
+        t1 = time.perf_counter()
+        learner.train_step()
+        acting, training = acting + t1 - t0, training + time.perf_counter() - t1
+    print(f"profile {method.name} on {game.name}, {B} trials: a round ({config.train_every} joint steps) "
+          f"acts in {acting / rounds * 1e3:.2f} ms and trains in {training / rounds * 1e3:.2f} ms")
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(rounds):
+            learner.train_step()
+    print(f"the training step's operations over {rounds} steps:")
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+    del torch
 
 
 def ratios(records: list[dict]) -> list[str]:
@@ -337,6 +371,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BACKENDS))
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
     ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp CQ-family measurement")
+    ap.add_argument("--mlp-profile", action="store_true", help="after each mlp CQ-family measurement, profile its rounds")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=5, help="repeat runs shorter than --min-seconds up to this often")
     ap.add_argument("--min-seconds", type=float, default=0.5)

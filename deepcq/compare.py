@@ -120,7 +120,7 @@ def write_docs(args: dict) -> Path:
               "`python -m deepcq.compare methods=M games=G trials=N` reruns a row (the tabular side is read from "
               "the `make reproduce` outputs when complete there)."]
     lines += ["", "Final mean steps = mean and standard deviation of the steps of the last 100 episodes of every trial "
-              "(BEHAVIOUR.md 6); the thesis's figure is the tabular one of its Table 5.3 (mazes) or 5.2 (pursuit; "
+              "(docs/behaviour.md 6); the thesis's figure is the tabular one of its Table 5.3 (mazes) or 5.2 (pursuit; "
               "'–': the thesis printed '-', the agents rarely finished). 'within 10 %' compares the mlp mean with "
               f"our tabular mean (|mlp / tabular - 1| <= {WITHIN:.2f}). Budgets are trials x episodes. p: Welch's "
               "t-test of the trials' final means (mlp against tabular); 95 % interval: of the ratio, bootstrapping "

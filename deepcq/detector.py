@@ -2,7 +2,7 @@
 
 The kernels never compute a p-value: the two-sided threshold ``|t| > t_crit(window, p_th)`` is
 computed once from scipy and compared inside compiled code, which is the same decision as
-``scipy.stats.ttest_1samp(window, mu).pvalue < p_th``.  Zero variance (BEHAVIOUR.md 5.3): a window
+``scipy.stats.ttest_1samp(window, mu).pvalue < p_th``.  Zero variance (docs/behaviour.md 5.3): a window
 equal to ``mu`` is not significant, a constant window different from ``mu`` is (p = 0).
 """
 
@@ -29,7 +29,7 @@ def t_statistic(buf, mu):
     """One-sample t statistic of ``buf`` against ``mu``: +-inf for a constant window != mu, nan if == mu."""
     n = buf.shape[0]
     # a constant window is compared by value: summing 20 copies of e.g. 0.1 leaves a rounding
-    # residue that would otherwise make "equal to mu" look significant (BEHAVIOUR.md 5.3)
+    # residue that would otherwise make "equal to mu" look significant (docs/behaviour.md 5.3)
     constant = True
     for i in range(1, n):
         if buf[i] != buf[0]:

@@ -1,6 +1,6 @@
 """The nine learning methods as data: a name-to-switches registry shared by both backends.
 
-The CQ family is one learner with the four switches of BEHAVIOUR.md section 5; the baselines are
+The CQ family is one learner with the four switches of docs/behaviour.md section 5; the baselines are
 plain Q-learners that differ in what they condition on.
 """
 

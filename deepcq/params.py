@@ -1,4 +1,4 @@
-"""Learning parameters (BEHAVIOUR.md 4-5), validated once with one-line errors."""
+"""Learning parameters (docs/behaviour.md 4-5), validated once with one-line errors."""
 
 from __future__ import annotations
 

@@ -214,7 +214,7 @@ def write(out: Path, docs: Path) -> Path:
                   f"of wall time in all ({len(meta['runs'])} invocations, {meta['runs'][-1]['jobs']} jobs on "
                   f"{meta['runs'][-1]['cpus']} cores, last finished {meta['runs'][-1]['finished']}); the cells' own "
                   f"run times sum to {compute / 60:.1f} CPU-minutes, i.e. {compute / 120:.1f} minutes on two cores.", ""]
-    lines += ["**Deviation from BEHAVIOUR.md (protocol):** the pursuit cells cap episodes at "
+    lines += ["**Deviation from docs/behaviour.md (protocol):** the pursuit cells cap episodes at "
               f"{', '.join(map(str, pursuit_caps)) or 'the reproduce default'} steps instead of 10,000 "
               "(`python -m deepcq.reproduce pursuit_max_steps=10000` runs the exact cap). GCQ and GPCQ deadlock on "
               "pursuit patterns 5-7, so each of their 10,000 episodes runs to the cap: at 10,000 those cells alone are "
@@ -254,7 +254,7 @@ def write(out: Path, docs: Path) -> Path:
     lines += ["### The three patterns of the original code the thesis did not use", ""]
     lines += steps_table(results, EXTRA_PURSUIT, {}, lambda g: g)
     lines += ["## Which of the ten patterns are the thesis's patterns 1-7", "",
-              "Evidence for the mapping 1-7 = ids 0, 4, 7, 1, 8, 2, 6 (BEHAVIOUR.md 3): agent counts, minimum joint "
+              "Evidence for the mapping 1-7 = ids 0, 4, 7, 1, 8, 2, 6 (docs/behaviour.md 3): agent counts, minimum joint "
               "steps (breadth-first search), whether the agents collide when each follows its greedy prelearned "
               "single-agent policy, and our results beside the thesis's for that pattern. Deadlocks of GPCQ appear "
               "on the patterns whose greedy single-agent policies collide.", ""]

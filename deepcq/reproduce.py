@@ -9,7 +9,7 @@ skipped when rerun and an unfinished one resumes from its finished trials.  Ever
 time is logged in ``outputs/thesis/reproduce.json``; the report states their sum.
 
 Deviation (documented in docs/results.md): the pursuit cells cap episodes at ``pursuit_max_steps``
-(default 1,000) instead of BEHAVIOUR.md's 10,000.  GCQ and GPCQ deadlock on pursuit patterns 5-7,
+(default 1,000) instead of docs/behaviour.md's 10,000.  GCQ and GPCQ deadlock on pursuit patterns 5-7,
 so every one of their 10,000 episodes runs to the cap: at 10,000 those cells alone take about
 2 x 10^10 joint steps (hours on two cores); at 1,000 the whole protocol fits the 30-minute target.
 Runs that finish never come near the cap (their truncated share is reported).

@@ -6,7 +6,7 @@ Layout of a run directory::
     trials/trial_000.npz  per-episode records and learned tables of each finished trial
                           (mlp: tables in trial_000.pt)
     episodes.csv        every episode of every finished trial
-    summary.json        the thesis's statistics (BEHAVIOUR.md 6), the seed and the method's switches
+    summary.json        the thesis's statistics (docs/behaviour.md 6), the seed and the method's switches
 
 Every file is written atomically; a finished trial is never recomputed when ``resume`` is on, so an
 interrupted run keeps what it finished and continues from there.
@@ -165,7 +165,7 @@ def episodes_csv(records: list[dict]) -> str:
 
 
 def summarize(records: list[dict], n_agents: int, last: int = LAST) -> dict:
-    """BEHAVIOUR.md 6: last ``last`` episodes of all trials pooled; augmented pairs at trial end."""
+    """docs/behaviour.md 6: last ``last`` episodes of all trials pooled; augmented pairs at trial end."""
     tail = np.concatenate([r["steps"][-last:] for r in records]).astype(float)
     trunc = np.concatenate([r["truncated"][-last:] for r in records])
     aug = np.array([r["augmented"][-1] for r in records], dtype=float)  # [trials, agents]
@@ -189,7 +189,7 @@ def summarize(records: list[dict], n_agents: int, last: int = LAST) -> dict:
 
 
 def learning_curve(records: list[dict], block: int = 100) -> np.ndarray:
-    """Mean steps per block of ``block`` episodes, averaged over trials (BEHAVIOUR.md 6)."""
+    """Mean steps per block of ``block`` episodes, averaged over trials (docs/behaviour.md 6)."""
     steps = np.stack([r["steps"] for r in records]).astype(float)
     n_blocks = steps.shape[1] // block
     return steps[:, : n_blocks * block].reshape(len(records), n_blocks, block).mean(axis=2).mean(axis=0)

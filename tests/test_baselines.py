@@ -1,4 +1,4 @@
-"""The baselines (BEHAVIOUR.md 5): what each conditions on, JSAQ's shared reward, the memory guard.
+"""The baselines (docs/behaviour.md 5): what each conditions on, JSAQ's shared reward, the memory guard.
 
 One-step episodes (``max_steps=1``) from zero tables with ``epsilon = 0``: every agent's greedy
 action is 0 ('left'), so the single update of each table entry can be computed by hand.

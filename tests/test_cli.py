@@ -196,3 +196,16 @@ def test_evaluate_prints_board_and_steps(tmp_path):
     last = proc.stdout.strip().splitlines()[-1]
     assert last.startswith("steps: ") and "(finished)" in last
     assert int(last.split()[1]) <= 14
+
+
+def test_trial_seed_rule(tmp_path):
+    """Trial i of a run with seed s is the one-trial run with seed s + i (docs/behaviour.md 6)."""
+    common = ("method=gpcq", "env=isr", "experiment=quick", "episodes=30", "prelearn.episodes=200",
+              "prelearn.per_trial=true", f"cache_dir={tmp_path / 'c'}", "progress=false")
+    runmod.run(config(*common, "trials=3", "seed=5"), tmp_path / "three", log=lambda *_: None)
+    runmod.run(config(*common, "trials=1", "seed=7"), tmp_path / "one", log=lambda *_: None)
+    third, alone = runmod.load_records(tmp_path / "three", 2), runmod.load_records(tmp_path / "one", 0)
+    for key in ("steps", "returns", "augmented"):
+        assert np.array_equal(third[key], alone[key])
+    first = runmod.load_records(tmp_path / "three", 0)
+    assert not np.array_equal(first["returns"], third["returns"])

@@ -1,4 +1,4 @@
-"""The interference detector's statistics (BEHAVIOUR.md 5.3): scipy's one-sample t-test, sliding windows."""
+"""The interference detector's statistics (docs/behaviour.md 5.3): scipy's one-sample t-test, sliding windows."""
 
 import math
 import warnings

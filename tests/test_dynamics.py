@@ -1,4 +1,4 @@
-"""Every movement rule of BEHAVIOUR.md 2-3, hand-worked on tiny layouts, plus property tests.
+"""Every movement rule of docs/behaviour.md 2-3, hand-worked on tiny layouts, plus property tests.
 
 Layouts are cell-grid drawings with ``@goal`` directives; steps go through the public
 PettingZoo API (which calls :func:`deepcq.envs.dynamics.joint_step`).

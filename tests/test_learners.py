@@ -1,4 +1,4 @@
-"""The CQ family's rules (BEHAVIOUR.md 4-5), each pinned in a tiny constructed situation.
+"""The CQ family's rules (docs/behaviour.md 4-5), each pinned in a tiny constructed situation.
 
 Situations are corridors drawn as cell grids (cells numbered left to right, so a cell's index is
 its column), ``max_steps`` caps episodes to the one or two joint steps under test, and the tables
@@ -332,7 +332,7 @@ def test_pairs_never_seen_in_prelearning_are_not_tested():
 
 def test_constant_non_integer_rewards_equal_to_er_never_augment():
     # rewards of -0.1: twenty of them sum to a rounding residue; ER and the constant window must
-    # still compare equal (BEHAVIOUR.md 5.3 zero-variance rule), in prelearning and in the detector
+    # still compare equal (docs/behaviour.md 5.3 zero-variance rule), in prelearning and in the detector
     game = maze_game(CORRIDOR, rewards={"move": -0.1, "wall": -0.1}, max_steps=1)
     pre = prelearn(game, Prelearn(episodes=300), seed=0)
     assert pre.er_n[0, 1, U] == 20 and pre.er[0, 1, U] == -0.1

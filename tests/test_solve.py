@@ -1,4 +1,4 @@
-"""Exact optima of every game (BEHAVIOUR.md 3 and 7), by breadth-first search over the dynamics."""
+"""Exact optima of every game (docs/behaviour.md 3 and 7), by breadth-first search over the dynamics."""
 
 import pytest
 

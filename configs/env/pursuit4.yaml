@@ -1,4 +1,4 @@
-# The thesis's pursuit pattern 4 = pattern id 1 of the original code (BEHAVIOUR.md 3)
+# The thesis's pursuit pattern 4 = pattern id 1 of the original code (docs/behaviour.md 3)
 name: pursuit4
 kind: pursuit
 pattern: 1

@@ -1,4 +1,4 @@
-# The thesis's pursuit pattern 5 = pattern id 8 of the original code (BEHAVIOUR.md 3)
+# The thesis's pursuit pattern 5 = pattern id 8 of the original code (docs/behaviour.md 3)
 name: pursuit5
 kind: pursuit
 pattern: 8

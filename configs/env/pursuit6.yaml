@@ -1,4 +1,4 @@
-# The thesis's pursuit pattern 6 = pattern id 2 of the original code (BEHAVIOUR.md 3)
+# The thesis's pursuit pattern 6 = pattern id 2 of the original code (docs/behaviour.md 3)
 name: pursuit6
 kind: pursuit
 pattern: 2

@@ -1,4 +1,4 @@
-# The thesis's pursuit pattern 7 = pattern id 6 of the original code (BEHAVIOUR.md 3)
+# The thesis's pursuit pattern 7 = pattern id 6 of the original code (docs/behaviour.md 3)
 name: pursuit7
 kind: pursuit
 pattern: 6

@@ -1,5 +1,5 @@
 # @package _global_
-# The thesis's protocol (BEHAVIOUR.md 6): 50 trials, the methods' own budgets, 10,000 prelearning episodes.
+# The thesis's protocol (docs/behaviour.md 6): 50 trials, the methods' own budgets, 10,000 prelearning episodes.
 experiment:
   name: thesis
 trials: 50

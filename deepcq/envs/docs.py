@@ -16,7 +16,7 @@ from deepcq.envs.solve import min_joint_steps, single_agent_steps
 COMMAND = "python -m deepcq.envs.docs"
 
 RULES = """\
-## Rules (BEHAVIOUR.md 1-3)
+## Rules (docs/behaviour.md 1-3)
 
 - Actions `0 left, 1 down, 2 right, 3 up`; no "stay": an agent waits by bumping into a wall.
   Positions are `(row, col)`, row 0 at the top.
@@ -38,7 +38,7 @@ RULES = """\
   touch at once the episode ends. Single-agent version: one agent and `T` at random distinct cells
   each episode, ending when the agent touches `T`.
 
-Deviations from the thesis author's original code (deliberate, BEHAVIOUR.md):
+Deviations from the thesis author's original code (deliberate, docs/behaviour.md):
 
 - finished agents take no more actions and get no more rewards (the original kept stepping them with 0);
 - a rotation of three or more agents, each moving into the cell the next vacates, moves (the original

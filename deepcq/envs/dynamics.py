@@ -1,4 +1,4 @@
-"""The joint move resolution of BEHAVIOUR.md sections 2 and 3, written once over plain arrays.
+"""The joint move resolution of docs/behaviour.md sections 2 and 3, written once over plain arrays.
 
 These functions are compiled by numba and called both by the environments (one step at a time,
 from Python) and from inside the tabular training kernels, so every consumer sees the same rules.
@@ -25,7 +25,7 @@ def _shares_goal(goals, i, j, cell):
 
 @njit(cache=True, inline="always")
 def resolve_moves(nbr, goals, target, pos, active, actions, new_pos, collided, bumped, prop, moving, stopped):
-    """Resolve one simultaneous move of all agents (BEHAVIOUR.md 2, rules 1-6).
+    """Resolve one simultaneous move of all agents (docs/behaviour.md 2, rules 1-6).
 
     Writes the resulting cells into ``new_pos``; ``collided[i]`` is set for every agent that takes
     the collision penalty (movers that were stopped and playing agents they ran into), ``bumped[i]``
@@ -97,7 +97,7 @@ def touching(cell_rc, cell, target):
 
 @njit(cache=True)
 def joint_step(nbr, cell_rc, goals, target, rewards, pos, active, actions, new_pos, step_reward, collided):
-    """One joint step with rewards and termination (BEHAVIOUR.md 2 rules 7-8, and 3).
+    """One joint step with rewards and termination (docs/behaviour.md 2 rules 7-8, and 3).
 
     ``pos`` and ``active`` are updated in place (agents reaching their goal stop playing);
     ``step_reward[i]`` gets agent ``i``'s reward (0 for agents that did not act); returns True when

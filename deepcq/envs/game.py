@@ -14,11 +14,11 @@ import numpy as np
 from deepcq.envs.dynamics import local_state
 from deepcq.envs.layout import MOVES, Layout, load_layout
 
-#: The thesis's rewards: move, wall bump, collision, goal (BEHAVIOUR.md 2).
+#: The thesis's rewards: move, wall bump, collision, goal (docs/behaviour.md 2).
 DEFAULT_REWARDS = {"move": -1.0, "wall": -1.0, "collision": -10.0, "goal": 0.0}
 DEFAULT_MAX_STEPS = 10_000
 
-#: Pursuit evaluation patterns (BEHAVIOUR.md 3): agent cells then target, as (row, col).
+#: Pursuit evaluation patterns (docs/behaviour.md 3): agent cells then target, as (row, col).
 PURSUIT_PATTERNS = {
     0: ([(0, 2), (0, 4)], (4, 3)),
     1: ([(1, 3), (2, 3)], (5, 3)),
@@ -31,7 +31,7 @@ PURSUIT_PATTERNS = {
     8: ([(2, 0), (4, 0)], (6, 0)),
     9: ([(1, 3), (2, 3), (3, 3)], (5, 3)),
 }
-#: The thesis's pursuit patterns 1-7 are these ids of the original code (BEHAVIOUR.md 3).
+#: The thesis's pursuit patterns 1-7 are these ids of the original code (docs/behaviour.md 3).
 THESIS_PURSUIT_IDS = {1: 0, 2: 4, 3: 7, 4: 1, 5: 8, 6: 2, 7: 6}
 
 
@@ -81,7 +81,7 @@ class Game:
 
     @property
     def n_states(self) -> int:
-        """Number of local states of one agent (BEHAVIOUR.md 1)."""
+        """Number of local states of one agent (docs/behaviour.md 1)."""
         if self.kind == "maze":
             return self.n_cells
         return (2 * self.height - 1) * (2 * self.width - 1)

@@ -43,7 +43,7 @@ def agent_names(n: int) -> list[str]:
 class GridParallelEnv(ParallelEnv):
     """A game as a PettingZoo parallel environment.
 
-    Observations are the agents' local states (BEHAVIOUR.md 1), ``state()`` the joint state.
+    Observations are the agents' local states (docs/behaviour.md 1), ``state()`` the joint state.
     ``infos[agent]`` holds ``positions`` (``[n_agents, 2]`` array of every agent's ``(row, col)``,
     in ``possible_agents`` order; arrays rather than dicts so torchrl can stack them),
     ``collided`` (this agent took the collision penalty this step) and, for pursuit, ``target``.
@@ -140,7 +140,7 @@ class GridParallelEnv(ParallelEnv):
     # -- views ---------------------------------------------------------------------------------
 
     def local_states(self) -> np.ndarray:
-        """Every agent's local state (BEHAVIOUR.md 1), in ``possible_agents`` order."""
+        """Every agent's local state (docs/behaviour.md 1), in ``possible_agents`` order."""
         return np.array([self.game.state_of(c, self.target) for c in self.pos], dtype=np.int64)
 
     def state(self) -> np.ndarray:

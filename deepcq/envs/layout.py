@@ -1,4 +1,4 @@
-"""Maze layouts as text: the two notations of BEHAVIOUR.md section 7, parsed into a cell graph.
+"""Maze layouts as text: the two notations of docs/behaviour.md section 7, parsed into a cell graph.
 
 A layout file holds optional comment lines (starting with ``;``), directives (``@name NAME``,
 ``@goal AGENT ROW,COL``) and one drawing:
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 ACTIONS = ("left", "down", "right", "up")
-#: (drow, dcol) per action, in the order that breaks ties (BEHAVIOUR.md section 1).
+#: (drow, dcol) per action, in the order that breaks ties (docs/behaviour.md section 1).
 MOVES = np.array([(0, -1), (1, 0), (0, 1), (-1, 0)], dtype=np.int64)
 
 BUILTIN_LAYOUTS = ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3")

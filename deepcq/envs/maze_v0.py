@@ -1,4 +1,4 @@
-"""The maze games (BEHAVIOUR.md 2 and 7) as a PettingZoo parallel environment."""
+"""The maze games (docs/behaviour.md 2 and 7) as a PettingZoo parallel environment."""
 
 from __future__ import annotations
 

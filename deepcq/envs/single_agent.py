@@ -1,4 +1,4 @@
-"""The single-agent version of any game (prelearning, BEHAVIOUR.md 3-4) as a Gymnasium environment.
+"""The single-agent version of any game (prelearning, docs/behaviour.md 3-4) as a Gymnasium environment.
 
 It is derived, never written per game: :meth:`Game.single_agent` gives the one-agent game (maze:
 agent ``k`` alone with its start and goal; pursuit: one agent and the target at random distinct

@@ -40,7 +40,7 @@ class PrelearnedNets:
 
 def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
                     pre: Prelearned | None = None) -> PrelearnedNets:
-    """Every agent's ``Q_k``: by DQN at the prelearning epsilon (BEHAVIOUR.md 4; ``prelearn_mode: dqn``)
+    """Every agent's ``Q_k``: by DQN at the prelearning epsilon (docs/behaviour.md 4; ``prelearn_mode: dqn``)
     or regressed on the tabular prelearned table ``pre.q`` (``fit``; ``pre`` is prelearned with ``seed``
     when not given), whose replay is then the maze's model transitions (:mod:`deepcq.neural.fit`)."""
     from deepcq.neural import kernels
@@ -124,7 +124,7 @@ def run_batch(game: Game, method: Method, params: Params, seeds: list[int], conf
 def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,
               pre: Prelearned | None = None, episodes: int | None = None, progress=None,
               nets: PrelearnedNets | None = None) -> TrialResult:
-    """One trial of any method with the mlp backend (BEHAVIOUR.md 4-5 with networks); CQ-family
+    """One trial of any method with the mlp backend (docs/behaviour.md 4-5 with networks); CQ-family
     methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import DQN, setup_torch

@@ -468,7 +468,8 @@ class BatchedCQ:
         t_last = time.perf_counter()
         while True:
             self.act(episodes, out)
-            self.train_step()
+            for _ in range(self.cfg.updates_per_train):
+                self.train_step()
             idx = self.ep[:, kernels.EP_INDEX]
             if progress is not None and idx.sum() > reported:
                 progress(int(idx.sum() - reported))

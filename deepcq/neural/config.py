@@ -22,7 +22,7 @@ class MLPConfig:
     features: str = "onehot"  # onehot: local state index; coords: normalised row/col of agent and goal/target
     hidden: tuple = (64, 64)  # hidden layer widths of torchrl's MLP
     activation: str = "relu"
-    zero_head: bool = True  # last layer starts at 0, so every Q-value starts at 0 (BEHAVIOUR.md 1)
+    zero_head: bool = True  # last layer starts at 0, so every Q-value starts at 0 (docs/behaviour.md 1)
     lr: float = 1e-3  # Adam, network weights (the augmented trunks; Q_k in prelearning)
     wu_lr: float = 1e-4  # Adam, Q_k under wU (its own step size: see docs/neural.md, "wU's step size")
     offset_lr: float = 0.005  # SparseAdam, per-pair offsets of the augmented network (see docs/neural.md: 0.05 made greedy choices jitter)

@@ -137,7 +137,7 @@ def cq_segments(
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
 ):
     """Up to ``step_budget`` joint steps of every trial ``b`` whose ``status[b]`` is not FINISHED
-    (BEHAVIOUR.md 5 steps 1-5, step 6 recorded into the replays).  ``status[b]`` becomes SEGMENT
+    (docs/behaviour.md 5 steps 1-5, step 6 recorded into the replays).  ``status[b]`` becomes SEGMENT
     (budget reached), FINISHED (``end_episode`` episodes done) or NEED_AUG_ROWS / NEED_W2_ROWS (a
     table must grow before the trial can go on; call again after growing).  Every array has the
     trial (or network ``b * n + k``) first."""
@@ -271,7 +271,7 @@ def _cq_segment_loop(
 def _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
                  offsets, off_tgt, aug_tgt, h, h2, v):
     """A pair just opened with ``aug_q[row] = Q_k(s_k)``: its offsets make the online and the target
-    network output exactly that copy (BEHAVIOUR.md 5: a new pair starts as a copy of ``Q_k``)."""
+    network output exactly that copy (docs/behaviour.md 5: a new pair starts as a copy of ``Q_k``)."""
     k, sk, sl = aug_meta[row, 0], aug_meta[row, 1], aug_meta[row, 2]
     _trunk_value(t_w, t_sizes, g0 + k, act, onehot, own, other, n_states, k, sk, sl, h, h2, v)
     for a in range(4):

@@ -30,10 +30,11 @@ def setup_torch(cfg: MLPConfig, seed: int) -> torch.device:
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     if cfg.deterministic:
-        torch.use_deterministic_algorithms(True)
+        # on a GPU some scatter/index-add backward kernels have no deterministic version: warn, do not fail
+        torch.use_deterministic_algorithms(True, warn_only=cfg.device == "cuda")
     torch.manual_seed(seed)
     if cfg.device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("mlp.device is cuda but no CUDA device is available")
+        raise ValueError("backend.device is cuda but torch sees no CUDA device; allowed here: cpu")
     return torch.device(cfg.device)
 
 
@@ -258,7 +259,7 @@ class DQN:
 
 
 def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch.Tensor, episodes: int):
-    """Each agent's ``Q_k`` by DQN in its single-agent game at the prelearning epsilon (BEHAVIOUR.md 4).
+    """Each agent's ``Q_k`` by DQN in its single-agent game at the prelearning epsilon (docs/behaviour.md 4).
 
     Returns the networks, the steps per episode and each agent's prelearning replay (transitions
     ``agent, s, a, r, s2, terminal`` with ``agent`` = k), which wU's training of ``Q_k`` starts from."""

@@ -112,7 +112,7 @@ def start_episode(nbr, starts, target, random_placement, pos, active, rng):
 @njit(cache=True)
 def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement, rewards, max_steps,
              episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out):
-    """Single-agent Q-learning (BEHAVIOUR.md 4), recording the last rewards of every (s, a)."""
+    """Single-agent Q-learning (docs/behaviour.md 4), recording the last rewards of every (s, a)."""
     _prelearn_loop(nbr, cell_rc, height, width, np.full(1, start, np.int64), np.full(1, goal, np.int64), target,
                    random_placement, rewards, max_steps, episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out,
                    np.empty(1, np.int64), np.empty(1, np.bool_), loop_scratch(1), no_stream())
@@ -211,7 +211,7 @@ def finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_colli
 
 @njit(cache=True, inline="always")
 def find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match_agent, match_row):
-    """BEHAVIOUR.md 5 step 1 for a playing agent ``k``: the other agents whose local state makes an
+    """docs/behaviour.md 5 step 1 for a playing agent ``k``: the other agents whose local state makes an
     augmented pair with ``s_k`` (one per distinct ``s_l``), and the pairs' rows."""
     n = s.shape[0]
     n_match[k] = 0
@@ -234,7 +234,7 @@ def find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match
 
 @njit(cache=True, inline="always")
 def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng):
-    """BEHAVIOUR.md 5 step 2 for agent ``k`` once its matches are known: epsilon-greedy (or greedy with
+    """docs/behaviour.md 5 step 2 for agent ``k`` once its matches are known: epsilon-greedy (or greedy with
     G) on ``Q_k`` without a match, epsilon-greedy on one matched pair's ``Q_aug`` otherwise."""
     n_actions = q.shape[2]
     was_greedy[k] = False
@@ -253,7 +253,7 @@ def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match
 @njit(cache=True, inline="always")
 def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                   n_match, match_agent, match_row, rng):
-    """BEHAVIOUR.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
+    """docs/behaviour.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
     find_matches(k, s, aug_keys, aug_rows, aug_state_n, q.shape[1], n_match, match_agent, match_row)
     pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng)
 
@@ -262,7 +262,7 @@ def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, ep
 def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit, episode,
            q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
            w2_keys, w2_rows, w2_buf, w2_n, w2_used):
-    """BEHAVIOUR.md 5 steps 3-5 for agent ``k``: the stage-1 and stage-2 tests and BD, opening pairs."""
+    """docs/behaviour.md 5 steps 3-5 for agent ``k``: the stage-1 and stage-2 tests and BD, opening pairs."""
     n, n_states, n_actions = s.shape[0], q.shape[1], q.shape[2]
     sk = s[k]
     row1 = sk * n_actions + a
@@ -327,7 +327,7 @@ def cq_run(
     # per-episode outputs
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
 ):
-    """The CQ family's multi-agent phase (BEHAVIOUR.md 5), until ``end_episode`` or a table is full."""
+    """The CQ family's multi-agent phase (docs/behaviour.md 5), until ``end_episode`` or a table is full."""
     return _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
@@ -428,7 +428,7 @@ def baseline_run(
     mode, epsilon, alpha, gamma, episode_begin, episode_end, q,
     out_steps, out_truncated, out_collisions, out_returns,
 ):
-    """Independent (mode 0), JSQ (1) and JSAQ (2) Q-learning from zero tables (BEHAVIOUR.md 5).
+    """Independent (mode 0), JSQ (1) and JSAQ (2) Q-learning from zero tables (docs/behaviour.md 5).
 
     ``q`` is ``[n, n_states, 4]`` (independent), ``[n, n_joint, 4]`` (JSQ) or ``[1, n_joint, 4**n]``
     (JSAQ).  Joint states code each agent by its cell when the target is fixed (a bijection with the

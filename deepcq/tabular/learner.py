@@ -131,7 +131,7 @@ class CQState:
 
 
 class CQLearner:
-    """A CQ-family learner (BEHAVIOUR.md 5) on one game: its state and the compiled loop driving it."""
+    """A CQ-family learner (docs/behaviour.md 5) on one game: its state and the compiled loop driving it."""
 
     def __init__(self, game: Game, method: Method, params: Params, pre: Prelearned, seed: int):
         if not method.prelearns:
@@ -198,7 +198,7 @@ class CQLearner:
 
 def run_cq(game: Game, method: Method, params: Params, pre: Prelearned, seed: int, episodes: int | None = None,
            chunk: int = 500, progress=None) -> TrialResult:
-    """The multi-agent phase of a CQ-family method (BEHAVIOUR.md 5)."""
+    """The multi-agent phase of a CQ-family method (docs/behaviour.md 5)."""
     episodes = params.budget("cq") if episodes is None else episodes
     return CQLearner(game, method, params, pre, seed).train(episodes, chunk=chunk, progress=progress)
 

@@ -226,15 +226,19 @@ class BatchedCQ:
             new[:, :old] = t.view(B, old + 1, 4)[:, :old]
             return new.view(B * (cap + 1), 4)
 
+        self._map_pair_tables(relayout)
+
+    def _map_pair_tables(self, fn) -> None:
+        """Replace every per-pair tensor (offsets, their SparseAdam state, target offsets and values) by
+        ``fn`` of it; the offsets stay the same Parameter object, so the optimiser keeps it."""
         self.offsets.grad = None
-        self.offsets.data = relayout(self.offsets.data)
+        self.offsets.data = fn(self.offsets.data)
         if self.sparse_opt is not None:
             for st in self.sparse_opt.state.values():
                 for name in ("exp_avg", "exp_avg_sq"):
                     if name in st:
-                        st[name] = relayout(st[name])
-        self.off_tgt = relayout(self.off_tgt)
-        self.aug_tgt = relayout(self.aug_tgt)
+                        st[name] = fn(st[name])
+        self.off_tgt, self.aug_tgt = fn(self.off_tgt), fn(self.aug_tgt)
         self._views()
 
     def grow_w2(self) -> None:
@@ -266,19 +270,11 @@ class BatchedCQ:
                                                        for k, v in st.items()} for p, st in self.opt.state.items()})
         self.q_tgt_tab = self.q_tgt_tab[kg_t]
         kb_t = torch.as_tensor(kb, device=self.device)
-        rows = lambda t: t.view(self.B, self.cap + 1, 4)[kb_t].reshape(-1, 4)  # noqa: E731
-        self.offsets.grad = None
-        self.offsets.data = rows(self.offsets.data)
-        if self.sparse_opt is not None:
-            for st in self.sparse_opt.state.values():
-                for name in ("exp_avg", "exp_avg_sq"):
-                    if name in st:
-                        st[name] = rows(st[name])
-        self.off_tgt, self.aug_tgt = rows(self.off_tgt), rows(self.aug_tgt)
+        old_b = self.B
         self.B, self.G = len(kb), len(kg)
         self.g_index = torch.arange(self.G, device=self.device)
         self.trial_of = self.g_index // self.n
-        self._views()
+        self._map_pair_tables(lambda t: t.view(old_b, self.cap + 1, 4)[kb_t].reshape(-1, 4))
 
     # -- acting ---------------------------------------------------------------------------------
     def act(self, episodes: int, out) -> None:

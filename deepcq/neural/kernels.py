@@ -119,6 +119,18 @@ def _trunk_value(t_w, t_sizes, g, act, onehot, own, other, n_states, k, sk, sl, 
     mlp_value(t_w, t_sizes, g, act, onehot, sk, n_states + sl, own[k, sk], other[sl], h, h2, out)
 
 
+@njit(cache=True)
+def forward_scratch(sizes_a, sizes_b):
+    """Work vectors of :func:`mlp_value` for networks of layer sizes ``sizes_a`` and ``sizes_b``: two of
+    the widest layer and one of the four action values."""
+    width_max = 0
+    for i in range(sizes_a.shape[0]):
+        width_max = max(width_max, sizes_a[i])
+    for i in range(sizes_b.shape[0]):
+        width_max = max(width_max, sizes_b[i])
+    return np.empty(width_max, np.float32), np.empty(width_max, np.float32), np.empty(4, np.float32)
+
+
 # ---------------------------------------------------------------------------------------------
 # the CQ family: a segment of every trial
 
@@ -141,14 +153,7 @@ def cq_segments(
     (budget reached), FINISHED (``end_episode`` episodes done) or NEED_AUG_ROWS / NEED_W2_ROWS (a
     table must grow before the trial can go on; call again after growing).  Every array has the
     trial (or network ``b * n + k``) first."""
-    width_max = 0
-    for i in range(q_sizes.shape[0]):
-        width_max = max(width_max, q_sizes[i])
-    for i in range(t_sizes.shape[0]):
-        width_max = max(width_max, t_sizes[i])
-    h = np.empty(width_max, np.float32)
-    h2 = np.empty(width_max, np.float32)
-    v = np.empty(4, np.float32)
+    h, h2, v = forward_scratch(q_sizes, t_sizes)
     n = pos.shape[1]
     scratch = loop_scratch(n)
     for b in range(pos.shape[0]):
@@ -287,12 +292,7 @@ def open_pair(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_s
               act, onehot, own, other, g0, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt):
     """Open ``(s_k, s_l)`` of agent ``k`` of one trial by hand, as the detector would (``q[k, sk]`` must
     hold the current ``Q_k(s_k)``); the caller makes room first."""
-    width_max = 0
-    for i in range(t_sizes.shape[0]):
-        width_max = max(width_max, t_sizes[i])
-    h = np.empty(width_max, np.float32)
-    h2 = np.empty(width_max, np.float32)
-    v = np.empty(4, np.float32)
+    h, h2, v = forward_scratch(t_sizes, t_sizes)
     n_states = q.shape[1]
     row = aug_used[0]
     _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, 0, -1)
@@ -309,11 +309,7 @@ def aug_row(aug_keys, aug_rows, k, sk, sl, n_states):
 @njit(cache=True)
 def q_values(w, sizes, g, act, onehot, own, k, states, out):
     """``out[i] = Q(states[i])`` of network ``g`` (agent ``k``'s features)."""
-    width_max = 0
-    for i in range(sizes.shape[0]):
-        width_max = max(width_max, sizes[i])
-    h = np.empty(width_max, np.float32)
-    h2 = np.empty(width_max, np.float32)
+    h, h2, _ = forward_scratch(sizes, sizes)
     for i in range(states.shape[0]):
         _q_value(w, sizes, g, act, onehot, own, k, states[i], h, h2, out[i])
 
@@ -323,12 +319,7 @@ def tabulate_pairs(n, t_w, t_sizes, b0, act, onehot, own, other, n_states, offse
     """``out[b, row] = B_k(s_k, s_l) + offsets[b, row]`` at every open pair of every trial ``b`` (the
     hard target copy of ``Q_aug``, or its current values); trial ``b`` of these arrays is trial ``b0 + b``
     of the stacked networks."""
-    width_max = 0
-    for i in range(t_sizes.shape[0]):
-        width_max = max(width_max, t_sizes[i])
-    h = np.empty(width_max, np.float32)
-    h2 = np.empty(width_max, np.float32)
-    v = np.empty(4, np.float32)
+    h, h2, v = forward_scratch(t_sizes, t_sizes)
     for b in range(aug_used.shape[0]):
         for row in range(aug_used[b, 0]):
             k, sk, sl = aug_meta[b, row, 0], aug_meta[b, row, 1], aug_meta[b, row, 2]

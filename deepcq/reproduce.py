@@ -32,7 +32,7 @@ MAZES = ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3")
 THESIS_PURSUIT = tuple(f"pursuit{i}" for i in range(1, 8))
 EXTRA_PURSUIT = ("pursuit_id3", "pursuit_id5", "pursuit_id9")  # the original's patterns the thesis did not use
 GAMES = MAZES + THESIS_PURSUIT + EXTRA_PURSUIT
-METHODS = BASELINES + CQ_FAMILY
+GRID_METHODS = BASELINES + CQ_FAMILY  # the reproduce grid, baselines first (methods.METHODS is the registry)
 #: Rough relative cost of a cell (for scheduling the heaviest first).
 _HEAVY = {("jsaq", "cmu"): 40, ("jsaq", "tunnel_to_goal3"): 30, ("jsq", "tunnel_to_goal3"): 15, ("jsq", "cmu"): 12}
 
@@ -115,14 +115,14 @@ def parse_grid_args(argv: list[str], defaults: dict) -> dict:
         if g not in GAMES:
             raise ValueError(f"unknown game {g!r}; allowed: {', '.join(GAMES)}")
     for m in methods:
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; allowed: {', '.join(METHODS)}")
+        if m not in GRID_METHODS:
+            raise ValueError(f"unknown method {m!r}; allowed: {', '.join(GRID_METHODS)}")
     return {**opts, "trials": trials, "jobs": jobs, "games": games, "methods": methods, "extra": extra,
             "pursuit_max_steps": cap}
 
 
 def parse_args(argv: list[str]) -> dict:
-    opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(METHODS), "jobs": str(os.cpu_count() or 1),
+    opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(GRID_METHODS), "jobs": str(os.cpu_count() or 1),
             "out": str(ROOT / "outputs" / "thesis"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}
     args = parse_grid_args(argv, opts)
     args["out"] = Path(args["out"])

@@ -130,11 +130,9 @@ def _record(**kw) -> dict:
 
 
 def _neural():
-    try:
-        from deepcq import neural
-    except ImportError:
-        return None
-    return neural if hasattr(neural, "run_trial") and hasattr(neural, "build_cq") else None
+    from deepcq import neural
+
+    return neural
 
 
 # -- the scaling benchmark ------------------------------------------------------------------------
@@ -207,8 +205,6 @@ def _bench_baseline_once(game: Game, m, params: Params, opts, base: dict, need: 
 
 def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) -> dict:
     neural = _neural()
-    if neural is None:
-        return _record(**base, method="gpcq", backend="mlp", status="open", reason="deepcq.neural.run_trial missing")
     if base["size"] not in opts.mlp_sizes:
         return _record(**base, method="gpcq", backend="mlp", status="skipped",
                        reason=f"size not in --mlp-sizes {opts.mlp_sizes} (time budget)")
@@ -220,10 +216,10 @@ def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) ->
     nets, err = fitted_nets(game, pre, cfg, opts.seed, opts.mlp_fit_steps)
     learner, _ = neural.build_cq(short, get_method("gpcq"), params, opts.seed, cfg, pre, nets)
     setup = time.perf_counter() - t0
-    res = learner.train(opts.mlp_episodes)
+    [(_, res)] = list(learner.train(opts.mlp_episodes))
     return _record(**base, method="gpcq", backend="mlp", status="ok", episodes=opts.mlp_episodes,
                    agent_steps=res.agent_steps, seconds=res.wall_s, table_bytes=nbytes(learner),
-                   augmented_pairs=int(learner.aug_used[0]), w2_rows=int(learner.w2_used[0]), setup_s=setup,
+                   augmented_pairs=int(learner.aug_used[0, 0]), w2_rows=int(learner.w2_used[0, 0]), setup_s=setup,
                    reason=f"Q_k nets fitted to the exact single-agent Q ({opts.mlp_fit_steps} Adam steps, greedy "
                           f"action agrees in {err:.0%} of states), max_steps={opts.mlp_max_steps}")
 
@@ -253,7 +249,7 @@ def _warm_up(opts) -> None:
     if neural is not None:
         cfg = neural.MLPConfig(num_threads=1)
         learner, _ = neural.build_cq(g, get_method("gpcq"), Params(), 0, cfg, pre, fitted_nets(g, pre, cfg, 0, 10)[0])
-        learner.train(2)
+        list(learner.train(2))
 
 
 def scaling(opts) -> list[dict]:
@@ -537,14 +533,17 @@ def learning(opts) -> list[dict]:
                         nets = neural.prelearned_nets(game, params, cfg, opts.seed, pre)
                         nets_s = time.perf_counter() - t1
                 tails, truncs, augs, wall = [], [], [], 0.0
-                for trial in range(opts.trials):
-                    if mlp:
-                        res = neural.run_trial(game, m, params, opts.seed + trial, cfg, pre=pre,
-                                               nets=nets if m.prelearns else None)
-                    elif m.prelearns:
-                        res = run_cq(game, m, params, pre, opts.seed + trial)
-                    else:
-                        res = run_baseline(game, m, params, opts.seed + trial)
+                seeds = [opts.seed + trial for trial in range(opts.trials)]
+                if mlp and m.prelearns:  # the trials batched (wall_s of a trial: its share of the batch's)
+                    results = [r for _, r in sorted(neural.run_batch(game, m, params, seeds, cfg, [pre], [nets]),
+                                                    key=lambda item: item[0])]
+                elif mlp:
+                    results = (neural.run_trial(game, m, params, seed, cfg) for seed in seeds)
+                elif m.prelearns:
+                    results = (run_cq(game, m, params, pre, seed) for seed in seeds)
+                else:
+                    results = (run_baseline(game, m, params, seed) for seed in seeds)
+                for res in results:
                     tails.append(res.steps[-100:])
                     truncs.append(res.truncated[-100:])
                     augs.append(int(res.augmented[-1].sum()))

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from deepcq.claims import CLAIMS_BY_KEY, load_results
-from deepcq.reproduce import GAMES, METHODS, ROOT, cell_config, env_overrides, is_done
+from deepcq.reproduce import GAMES, GRID_METHODS as METHODS, ROOT, cell_config, env_overrides, is_done
 from deepcq.run import run
 
 CACHE = ROOT / ".cache" / "prelearn"

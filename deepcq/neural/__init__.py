@@ -104,7 +104,8 @@ def build_batch(game: Game, method: Method, params: Params, seeds: list[int], co
     if pres is None:
         pres = [prelearn(game, params.prelearn, s) for s in seeds]  # the expected-reward tables (discrete)
     if nets is None:
-        nets = [prelearned_nets(game, params, config, s, p) for s, p in zip(seeds, pres * len(seeds))]
+        nets = [prelearned_nets(game, params, config, s, p)
+                for s, p in zip(seeds, pres if len(pres) == len(seeds) else pres * len(seeds))]
     device = setup_torch(config, seeds[0])
     return BatchedCQ(game, method, params, config, pres, nets, seeds, device), nets
 

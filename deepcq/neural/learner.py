@@ -23,7 +23,6 @@ from deepcq.neural.nets import make_mlp
 from deepcq.params import Params
 
 CACHE_LIMIT_BYTES = 2 * 2**30
-PAIR_ROWS = 1024  # initial rows of the per-pair tables (offsets, caches, stage-2 windows); doubled when full
 
 
 def setup_torch(cfg: MLPConfig, seed: int) -> torch.device:

@@ -1,4 +1,5 @@
-"""Networks of the mlp backend: state features, ``Q_k`` and the augmented network built from it."""
+"""Networks of the mlp backend: state features and torchrl's MLP for ``Q_k`` (the batched learner
+stacks them, :mod:`deepcq.neural.stacked`)."""
 
 from __future__ import annotations
 
@@ -90,19 +91,3 @@ def make_mlp(in_features: int, out_features: int, cfg, device="cpu") -> MLP:
 
 def linears(net: nn.Module) -> list[nn.Linear]:
     return [m for m in net.modules() if isinstance(m, nn.Linear)]
-
-
-def aug_from(q_net: MLP, f_own: int, f_other: int, cfg, device="cpu") -> MLP:
-    """The trunk ``B_k(s_k, s_l)`` of agent k's augmented network, built from ``Q_k``: every layer is
-    copied and the ``s_l`` features enter through zero-initialised first-layer weights, so at
-    construction ``B_k(s_k, s_l) == Q_k(s_k)`` for every ``s_l``."""
-    net = make_mlp(f_own + f_other, linears(q_net)[-1].out_features, cfg, device)
-    with torch.no_grad():
-        for dst, src in zip(linears(net), linears(q_net)):
-            if dst is linears(net)[0]:
-                dst.weight.zero_()
-                dst.weight[:, :f_own].copy_(src.weight)
-            else:
-                dst.weight.copy_(src.weight)
-            dst.bias.copy_(src.bias)
-    return net

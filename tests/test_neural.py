@@ -46,7 +46,7 @@ def test_copy_property_and_other_pairs_unchanged(short):
     assert torch.allclose(L.q_aug(0, 3, 7), _q_k(L, 0, 3), atol=1e-5)
     assert np.allclose(L.aug_q[0, L.aug_row(0, 3, 7)], _q_k(L, 0, 3).numpy(), atol=1e-5)  # the compiled copy
     list(L.train(60))  # trains B_k, the offsets and (wU) Q_k
-    assert L.rounds > 0
+    assert L.train_steps > 0
     before = {(k, sk, sl): L.q_aug(k, sk, sl).clone() for k, sk, sl, *_ in L.aug_meta[0, : L.aug_used[0, 0]]}
     assert not torch.allclose(before[(0, 3, 7)], _q_k(L, 0, 3), atol=1e-3)  # it has been trained away
     for k, sk, sl in ((0, 5, 11), (1, 2, 9), (0, 3, 8)):
@@ -75,7 +75,7 @@ def test_compiled_forward_pass_matches_torch(short):
             assert np.allclose(q[k], torch_q, atol=1e-5)
         L.open_pair(1, 4, 6)
         aug = np.zeros((1, int(L.aug_used[0, 0]), 4), np.float32)
-        kernels.tabulate_pairs(L.n, L.h_t, L.trunk.numba_sizes(), 0, L.trunk.act_code, L.onehot, L.own_np,
+        kernels.tabulate_pairs(L.n, L.h_t, L.trunk.numba_sizes, 0, L.trunk.act_code, L.onehot, L.own_np,
                                L.other_np, L.S, L.h_off[:1], L.aug_meta[:1], L.aug_used[:1], aug)
         for row, (k, sk, sl, *_) in enumerate(L.aug_meta[0, : L.aug_used[0, 0]]):
             assert np.allclose(aug[0, row], L.q_aug(k, sk, sl).numpy(), atol=1e-5)

@@ -140,7 +140,7 @@ class BatchedCQ:
         self.valid_own = np.zeros(G, np.bool_)
         self.g_index = torch.arange(G, device=device)
         self.trial_of = torch.arange(G, device=device) // n
-        self.rounds = 0
+        self.train_steps = 0
         self.cuda = torch.device(device).type == "cuda"
         self._views()
         # acting values of Q_k (fixed without wU; refreshed where needed with it) and TD target tables
@@ -293,8 +293,8 @@ class BatchedCQ:
                 self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n,
                 self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,
                 self.ep, self.pos, self.active, self.prev_s, self.ret, self.rng, self.status,
-                self.qn.act_code, self.onehot, self.own_np, self.other_np, self.h_q, self.qn.numba_sizes(),
-                self.h_t, self.h_tt, self.trunk.numba_sizes(), self.h_off, self.h_off_tgt, self.h_aug_tgt,
+                self.qn.act_code, self.onehot, self.own_np, self.other_np, self.h_q, self.qn.numba_sizes,
+                self.h_t, self.h_tt, self.trunk.numba_sizes, self.h_off, self.h_off_tgt, self.h_aug_tgt,
                 self.rep_aug, self.rep_aug_n, self.rep_own, self.rep_own_n, *out)
             need = self.status
             if (need == kernels.NEED_AUG_ROWS).any():
@@ -401,7 +401,7 @@ class BatchedCQ:
         self.opt.step()
         if self.sparse_opt is not None:
             self.sparse_opt.step()
-        self.rounds += 1
+        self.train_steps += 1
         self._sync_targets()
         self._pull()
 
@@ -439,13 +439,13 @@ class BatchedCQ:
         if not self.hard:
             torch._foreach_lerp_([t for t, _ in pairs], [o for _, o in pairs], self.cfg.tau)
             return
-        if self.rounds % self.cfg.target_period:
+        if self.train_steps % self.cfg.target_period:
             return
         torch._foreach_copy_([t for t, _ in pairs], [o for _, o in pairs])
         if self.wu:
             self.q_tgt_tab = self._q_at_all_states(self.q_tgt)
-        self._views() if self.cuda else None
-        kernels.tabulate_pairs(self.n, self.h_tt, self.trunk.numba_sizes(), 0, self.trunk.act_code, self.onehot,
+        self._pull()
+        kernels.tabulate_pairs(self.n, self.h_tt, self.trunk.numba_sizes, 0, self.trunk.act_code, self.onehot,
                                self.own_np, self.other_np, self.S, self.h_off_tgt, self.aug_meta, self.aug_used,
                                self.h_aug_tgt)
         self._push()
@@ -512,12 +512,12 @@ class BatchedCQ:
         if self.aug_used[b, 0] + 1 > self.cap or 2 * (self.aug_used[b, 0] + 1) > self.aug_keys.shape[1]:
             self.grow_pairs()
         g = b * self.n + k
-        kernels.q_values(self.h_q, self.qn.numba_sizes(), g, self.qn.act_code, self.onehot, self.own_np, k,
+        kernels.q_values(self.h_q, self.qn.numba_sizes, g, self.qn.act_code, self.onehot, self.own_np, k,
                          np.array([s_k]), self.q[b, k, s_k:s_k + 1])
         n = self.n
         kernels.open_pair(k, s_k, s_l, self.q[b], self.aug_keys[b], self.aug_rows[b], self.aug_q[b], self.aug_meta[b],
                           self.aug_used[b], self.aug_state_n[b], self.trunk.act_code, self.onehot, self.own_np,
-                          self.other_np, b * n, self.h_t, self.h_tt, self.trunk.numba_sizes(), self.h_off[b],
+                          self.other_np, b * n, self.h_t, self.h_tt, self.trunk.numba_sizes, self.h_off[b],
                           self.h_off_tgt[b], self.h_aug_tgt[b])
         self._push()
 
@@ -529,7 +529,7 @@ class BatchedCQ:
         if self.wu:
             self._fill_q_trial(b, q[0])
         aug_q = np.zeros((1, used, 4), np.float32)
-        kernels.tabulate_pairs(n, self.h_t, self.trunk.numba_sizes(), b, self.trunk.act_code,
+        kernels.tabulate_pairs(n, self.h_t, self.trunk.numba_sizes, b, self.trunk.act_code,
                                self.onehot, self.own_np, self.other_np, self.S, self.h_off[b:b + 1],
                                self.aug_meta[b:b + 1], self.aug_used[b:b + 1], aug_q)
         g = range(b * n, (b + 1) * n)
@@ -548,7 +548,7 @@ class BatchedCQ:
         """``out[k] = Q_k`` of trial ``b`` at every state (compiled forward pass)."""
         states = np.arange(self.S)
         for k in range(self.n):
-            kernels.q_values(self.h_q, self.qn.numba_sizes(), b * self.n + k, self.qn.act_code, self.onehot,
+            kernels.q_values(self.h_q, self.qn.numba_sizes, b * self.n + k, self.qn.act_code, self.onehot,
                              self.own_np, k, states, out[k])
 
 

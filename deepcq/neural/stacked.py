@@ -11,6 +11,7 @@ to torchrl ``MLP`` state dicts, so checkpoints keep the layout of :func:`deepcq.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -34,6 +35,8 @@ class Stacked:
             self.spans.append((off, off + G * n_in * n_out, n_in, n_out))
             off += G * (n_in * n_out + n_out)
         self.flat = torch.zeros(off, device=device)
+        #: layer sizes for :func:`deepcq.neural.kernels.mlp_value`, ``[G, in, h1, ..., out]`` (made once, not per call)
+        self.numba_sizes = np.asarray([G, *self.sizes], np.int64)
         # the trained tensors: one leaf per weight and bias block, each a contiguous view of ``flat``
         # (the compiled loops read ``flat``)
         self.params = [t.requires_grad_(requires_grad) for i in range(len(self.spans)) for t in self._views(i, self.flat)]
@@ -111,11 +114,6 @@ class Stacked:
             lin.bias.copy_(b[g])
         return {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
 
-    def numba_sizes(self):
-        """Layer sizes for :func:`deepcq.neural.kernels.mlp_value`: ``[G, in, h1, ..., out]``."""
-        import numpy as np
-
-        return np.asarray([self.G, *self.sizes], np.int64)
 
 
 class _Shape:

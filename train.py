@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from deepcq.cli import precheck_overrides
 
-CONFIG_DIR = "configs"
+CONFIG_DIR = "configs"  # next to this file (Hydra resolves config_path against it, the pre-check too)
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")
@@ -37,5 +38,9 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
-    precheck_overrides(sys.argv[1:], CONFIG_DIR)
-    main()
+    try:
+        precheck_overrides(sys.argv[1:], Path(__file__).resolve().parent / CONFIG_DIR)
+        main()
+    except KeyboardInterrupt:  # before the run started (the run itself reports what it kept)
+        print("interrupted before the run started", file=sys.stderr)
+        sys.exit(130)

@@ -1,4 +1,5 @@
-"""Command-line checks that turn Hydra's multi-line errors into one clear line."""
+"""Command-line checks that turn Hydra's multi-line errors into one clear line, before Hydra
+creates or writes anything."""
 
 from __future__ import annotations
 
@@ -24,29 +25,47 @@ def _variants(overrides: list[str]) -> list[list[str]]:
     return variants
 
 
-def precheck_overrides(argv: list[str], config_dir: str) -> None:
-    """Compose the config with ``argv``'s overrides; on failure print one line and exit 2."""
+def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
+    """Compose the config with ``argv``'s overrides and check it, the run directory included; on
+    failure print one line and exit 2."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
+    from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    overrides = [a for a in argv if "=" in a and not a.startswith("-") and not a.startswith("hydra")]
-    overrides = [a for a in overrides if not a.lstrip("+~").startswith("hydra/")]
+    from deepcq.run import check_config
+
+    config_dir = str(Path(config_dir).resolve())
+    multirun = any(a in ("-m", "--multirun") for a in argv)
+    passed = [a for a in argv if "=" in a and not a.startswith("-")]
+    overrides = [a for a in passed if not a.startswith("hydra") and not a.lstrip("+~").startswith("hydra/")]
+    hydra_overrides = [a for a in passed if a.startswith("hydra.")]
     try:
-        with initialize_config_dir(version_base="1.3", config_dir=str(Path(config_dir).resolve())):
+        with initialize_config_dir(version_base="1.3", config_dir=config_dir):
             configs = [compose(config_name="config", overrides=v) for v in _variants(overrides)]
-        from omegaconf import OmegaConf
-
-        from deepcq.run import check_config
-
-        for cfg in configs:
-            check_config(OmegaConf.to_container(cfg, resolve=True))
+            for cfg in configs:
+                check_config(OmegaConf.to_container(cfg, resolve=True))
+            if not multirun:
+                full = compose(config_name="config", overrides=overrides + hydra_overrides, return_hydra_config=True)
+                _check_run_dir(Path(full.hydra.run.dir))
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
-        print(f"error: {_one_line(exc, config_dir)}", file=sys.stderr)
+        print(f"error: {_one_line(exc, config_dir, overrides)}", file=sys.stderr)
         sys.exit(2)
 
 
-def _one_line(exc: Exception, config_dir: str) -> str:
+def _check_run_dir(run_dir: Path) -> None:
+    """The run directory can be made and is not held by another run (before Hydra writes into it)."""
+    from deepcq import rundir
+
+    problem = rundir.creatable(run_dir)
+    if problem:
+        raise rundir.ConfigError(f"cannot create the run directory {run_dir}: {problem}")
+    if rundir.held_by_another(run_dir):
+        raise rundir.ConfigError(f"run directory {run_dir} is in use by another run; wait for it to end or "
+                                 "choose another hydra.run.dir")
+
+
+def _one_line(exc: Exception, config_dir: str, overrides: list[str]) -> str:
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     msg = lines[0] if lines else type(exc).__name__
     if "Could not find" in msg:
@@ -59,12 +78,23 @@ def _one_line(exc: Exception, config_dir: str) -> str:
         return f"{msg}; allowed: {', '.join(options)}"
     if msg.startswith("Could not override"):
         key = msg.split("'")[1] if "'" in msg else msg
-        return f"unknown config key {key!r}; allowed top-level keys: {', '.join(_top_keys(config_dir))}"
+        group, _, _ = key.rpartition(".")
+        rest = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") != key]
+        allowed = _keys(config_dir, group, rest)
+        where = f"keys of {group}" if group else "top-level keys"
+        return f"unknown config key {key!r}; allowed {where}: {', '.join(allowed)}"
     return msg
 
 
-def _top_keys(config_dir: str) -> list[str]:
+def _keys(config_dir: str, group: str, overrides: list[str]) -> list[str]:
+    """The keys of ``group`` (the top level when empty) in the config the other overrides select."""
     from hydra import compose, initialize_config_dir
 
-    with initialize_config_dir(version_base="1.3", config_dir=str(Path(config_dir).resolve())):
-        return sorted(compose(config_name="config").keys())
+    with initialize_config_dir(version_base="1.3", config_dir=config_dir):
+        try:
+            cfg = compose(config_name="config", overrides=overrides)
+        except Exception:  # noqa: BLE001 - another bad override: list the defaults' keys
+            cfg = compose(config_name="config")
+    for part in filter(None, group.split(".")):
+        cfg = cfg.get(part) if hasattr(cfg, "get") else None
+    return sorted(cfg.keys()) if hasattr(cfg, "keys") else []

@@ -98,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=200)
     ap.add_argument("--quiet", action="store_true", help="only print the number of steps")
     args = ap.parse_args(argv)
-    from deepcq.run import check_config, load_tables, trial_path
+    from deepcq import rundir
+    from deepcq.run import ConfigError, DamagedFile, check_config, load_tables, trial_path
 
     config_path = args.run_dir / "config.yaml"
     if not config_path.exists():
@@ -111,8 +112,14 @@ def main(argv: list[str] | None = None) -> int:
     if not trial_path(args.run_dir, args.trial).exists():
         print(f"error: trial {args.trial} not found in {args.run_dir}/trials", file=sys.stderr)
         return 2
-    game, method, _ = check_config(cfg)
-    roll = greedy_rollout(game, load_tables(args.run_dir, args.trial), make_env(cfg, game), max_steps=args.max_steps)
+    try:
+        game, method, _ = check_config(cfg)
+        rundir.check_game_stamp(args.run_dir, game, what="evaluate")
+        tables = load_tables(args.run_dir, args.trial)
+    except (ConfigError, DamagedFile) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    roll = greedy_rollout(game, tables, make_env(cfg, game), max_steps=args.max_steps)
     if not args.quiet:
         print(f"{method.name} on {game.name}, trial {args.trial}: greedy rollout\n")
         print(roll.frames[0])

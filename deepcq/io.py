@@ -1,4 +1,5 @@
-"""Atomic file writes: a result file is either the old one or the complete new one, never half."""
+"""Atomic file writes: a result file is either the old one or the complete new one, never half
+(and has the permissions of any file the user writes, not the temporary file's 0600)."""
 
 from __future__ import annotations
 
@@ -18,12 +19,19 @@ def atomic_path(path: str | Path):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would survive the rename: a result file is a normal file
     try:
         yield Path(tmp)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_text(path: str | Path, text: str) -> None:

@@ -19,12 +19,16 @@ import dataclasses
 import hashlib
 import io
 import json
+import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from deepcq import io as dio
+from deepcq import rundir
+from deepcq.config_check import check_values
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
 from deepcq.params import Params, Prelearn
@@ -36,12 +40,41 @@ NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_t
 LAST = 100  # episodes that make up the thesis's final statistics
 
 
-class ConfigError(ValueError):
-    """A bad configuration value; the message is one line."""
+ConfigError = rundir.ConfigError
+#: what reading a damaged ``.npz`` raises (truncated zip, empty file, missing member)
+DAMAGED = (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError)
+
+
+class DamagedFile(ValueError):
+    """A result or cache file that cannot be read; the message is one line naming it."""
 
 
 def make_game(env: dict, max_steps: int = 10_000, rewards: dict | None = None) -> Game:
-    """The game an ``env`` config group describes."""
+    """The game an ``env`` config group describes, built once per process (the CLI's pre-check and
+    the run share it: a large layout is parsed and built once)."""
+    key = json.dumps([env, max_steps, rewards, _layout_content(env)], sort_keys=True, default=str)
+    if key not in _GAMES:
+        if len(_GAMES) >= 8:
+            _GAMES.pop(next(iter(_GAMES)))
+        _GAMES[key] = _build_game(env, max_steps, rewards)
+    return _GAMES[key]
+
+
+_GAMES: dict[str, Game] = {}
+
+
+def _layout_content(env: dict) -> str | None:
+    """A digest of a layout file's content, so an edited file is built anew."""
+    layout = env.get("layout")
+    if env.get("kind") != "maze" or not isinstance(layout, str) or "\n" in layout:
+        return None
+    try:
+        return hashlib.sha256(Path(layout).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _build_game(env: dict, max_steps: int, rewards: dict | None) -> Game:
     kind = env.get("kind")
     if kind == "maze":
         game = maze_game(env["layout"], rewards=rewards, max_steps=max_steps)
@@ -72,12 +105,9 @@ def make_params(cfg: dict) -> Params:
 def check_config(cfg: dict) -> tuple[Game, Method, Params]:
     """Build and validate everything a run needs; raises ConfigError with one line."""
     try:
-        if not isinstance(cfg.get("trials"), int) or isinstance(cfg["trials"], bool) or cfg["trials"] < 1:
-            raise ValueError(f"trials must be a positive integer, got {cfg.get('trials')!r}")
-        if not isinstance(cfg.get("seed"), int) or cfg["seed"] < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {cfg.get('seed')!r}")
-        if cfg.get("save_tables", "all") not in ("all", "first", "none"):
-            raise ValueError(f"save_tables must be all, first or none, got {cfg.get('save_tables')!r}")
+        check_values(cfg)
+        if cfg.get("cache_dir") and (problem := rundir.creatable(Path(cfg["cache_dir"]))):
+            raise ValueError(f"cache_dir {cfg['cache_dir']!r} cannot be created: {problem}")
         backend = cfg["backend"]["name"]
         if backend not in ("tabular", "mlp"):
             raise ValueError(f"unknown backend {backend!r}; allowed: tabular, mlp")
@@ -100,9 +130,9 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
 
 
 def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
+    """The prelearning cache's key: the game, the prelearning parameters and the seed."""
     h = hashlib.sha256()
-    for arr in (game.nbr, game.cell_rc, game.starts, game.goals, game.rewards):
-        h.update(np.ascontiguousarray(arr).tobytes())
+    rundir.hash_game(h, game)
     h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,
                          dataclasses.asdict(pre), seed]).encode())
     return h.hexdigest()[:20]
@@ -114,11 +144,19 @@ def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None
         return prelearn(game, pre, seed)
     path = Path(cache_dir) / f"{game.name}-{game_digest(game, pre, seed)}.npz"
     if path.exists():
-        with np.load(path) as z:
-            return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
+        try:
+            with np.load(path) as z:
+                return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
+        except DAMAGED as exc:
+            warn_damaged_cache(path, exc)
     result = prelearn(game, pre, seed)
     dio.savez(path, **dataclasses.asdict(result))
     return result
+
+
+def warn_damaged_cache(path: Path, exc: Exception) -> None:
+    """One warning line; the caller recomputes the entry and writes it anew (atomically)."""
+    print(f"warning: damaged prelearning cache {path} ({type(exc).__name__}); recomputing it", file=sys.stderr)
 
 
 def trial_path(run_dir: Path, i: int) -> Path:
@@ -138,17 +176,26 @@ def save_trial(run_dir: Path, i: int, result: TrialResult, backend: str, save_ta
 
 
 def load_records(run_dir: Path, i: int) -> dict | None:
+    """Trial ``i``'s records, None if it has no file; :class:`DamagedFile` if the file is unreadable."""
     path = trial_path(run_dir, i)
     if not path.exists():
         return None
-    with np.load(path) as z:
-        return {k: z[k] for k in (*RECORD_FIELDS, "wall_s")}
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in (*RECORD_FIELDS, "wall_s")}
+    except DAMAGED as exc:
+        raise DamagedFile(f"{path} is damaged ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+                          ) from None
 
 
 def load_tables(run_dir: Path, i: int = 0) -> dict:
-    """The learned tables of trial ``i`` (tabular runs)."""
-    with np.load(trial_path(run_dir, i)) as z:
-        return {k[len("table_"):]: z[k] for k in z.files if k.startswith("table_")}
+    """The learned tables of trial ``i`` (tabular runs); :class:`DamagedFile` if unreadable."""
+    path = trial_path(run_dir, i)
+    try:
+        with np.load(path) as z:
+            return {k[len("table_"):]: z[k] for k in z.files if k.startswith("table_")}
+    except DAMAGED as exc:
+        raise DamagedFile(f"{path} is damaged ({type(exc).__name__})") from None
 
 
 def episodes_csv(records: list[dict]) -> str:
@@ -229,55 +276,88 @@ def _config_for_compare(cfg: dict) -> dict:
 
 
 def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, log=print) -> dict:
-    """Run (or resume) all trials of ``cfg`` in ``run_dir``; returns the summary."""
-    import yaml
-    from tqdm import tqdm
-
+    """Run (or resume) all trials of ``cfg`` in ``run_dir``; returns the summary. The directory is
+    locked for the whole run (a second run into it refuses) and holds one run's results only."""
     game, method, params = check_config(cfg)
     run_dir = Path(run_dir)
-    backend = cfg["backend"]["name"]
-    config_path = run_dir / "config.yaml"
-    if config_path.exists() and cfg.get("resume"):
-        old = yaml.safe_load(config_path.read_text())
-        if _config_for_compare(old) != _config_for_compare(cfg):
-            diff = sorted(k for k in set(old) | set(cfg) if k not in NON_RESULT_KEYS and old.get(k) != cfg.get(k))
-            raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")
-    elif not cfg.get("resume"):
-        for old_trial in sorted((run_dir / "trials").glob("trial_*")):
-            old_trial.unlink()
-    dio.write_text(config_path, yaml.safe_dump(cfg, sort_keys=False))
     launch = Path(launch_dir) if launch_dir is not None else Path.cwd()
     cache_dir = Path(cfg["cache_dir"]) if cfg.get("cache_dir") else launch / ".cache" / "prelearn"
+    rundir.make_dir(run_dir, "run directory")
+    rundir.make_dir(cache_dir, "cache directory")
+    with rundir.locked(run_dir):
+        return _run_locked(cfg, run_dir, cache_dir, game, method, params, log)
 
-    episodes = params.budget(method.family)
-    trials = cfg["trials"]
-    finished: dict[int, dict] = {}
-    todo = []
-    for i in range(trials):
-        rec = load_records(run_dir, i) if cfg.get("resume") else None
+
+def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
+    import yaml
+
+    config_path = run_dir / "config.yaml"
+    if not config_path.exists():
+        return
+    old = yaml.safe_load(config_path.read_text())
+    if _config_for_compare(old) != _config_for_compare(cfg):
+        diff = sorted(k for k in set(old) | set(cfg) if k not in NON_RESULT_KEYS and old.get(k) != cfg.get(k))
+        raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")
+    rundir.check_game_stamp(run_dir, game)
+
+
+def _finished_trials(cfg: dict, run_dir: Path, episodes: int, log) -> tuple[dict[int, dict], list[int]]:
+    """The trials a resumed run keeps (complete, readable) and the ones it (re)runs."""
+    finished, todo = {}, []
+    for i in range(cfg["trials"]):
+        try:
+            rec = load_records(run_dir, i) if cfg.get("resume") else None
+        except DamagedFile as exc:
+            log(f"{exc}; rerunning trial {i}")
+            rec = None
         if rec is not None and len(rec["steps"]) == episodes:
             finished[i] = rec
         else:
             todo.append(i)
+    return finished, todo
+
+
+def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method, params: Params, log) -> dict:
+    import yaml
+    from tqdm import tqdm
+
+    backend = cfg["backend"]["name"]
+    rundir.clear_partial_writes(run_dir)
+    if cfg.get("resume"):
+        _check_resumable(cfg, run_dir, game)
+    else:
+        rundir.clear_results(run_dir)
+    dio.write_text(run_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
+    rundir.write_game_stamp(run_dir, game)
+
+    episodes = params.budget(method.family)
+    trials = cfg["trials"]
+    finished, todo = _finished_trials(cfg, run_dir, episodes, log)
     if finished:
         log(f"resuming {run_dir}: {len(finished)} of {trials} trials already finished")
-    neural = None
+    beyond = sorted(int(p.stem.split("_")[1]) for p in (run_dir / "trials").glob("trial_*.npz")
+                    if int(p.stem.split("_")[1]) >= trials)
+    if beyond:
+        log(f"keeping trials {beyond[0]}-{beyond[-1]} of an earlier run with more trials on disk; "
+            f"this summary reports trials 0-{trials - 1}")
+    neural = neural_cfg = None
     if backend == "mlp":
         from deepcq import neural
 
         neural_cfg = neural.MLPConfig.from_dict(cfg["backend"])
-    shared_pre = shared_nets = None
-    if method.prelearns and not params.prelearn.per_trial and todo:
-        shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)
-        if backend == "mlp":
-            shared_nets = neural.cached_prelearned_nets(game, params, neural_cfg, cfg["seed"], cache_dir, shared_pre)
     bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend} {game.name}", unit="ep",
                disable=not cfg.get("progress", True), leave=False)
     t0 = time.perf_counter()
     interrupted = False
-    try:
+    try:  # Ctrl-C anywhere from prelearning (and its compilation) on keeps what finished
+        shared_pre = shared_nets = None
+        if method.prelearns and not params.prelearn.per_trial and todo:
+            shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)
+            if backend == "mlp":
+                shared_nets = neural.cached_prelearned_nets(game, params, neural_cfg, cfg["seed"], cache_dir,
+                                                            shared_pre)
         for i, result in _results(game, method, params, cfg, backend, todo, shared_pre, shared_nets, cache_dir,
-                                  neural_cfg if backend == "mlp" else None, bar.update):
+                                  neural_cfg, bar.update):
             save_trial(run_dir, i, result, backend, cfg.get("save_tables", "all"))
             finished[i] = load_records(run_dir, i)
     except KeyboardInterrupt:
@@ -296,6 +376,8 @@ def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, lo
         "seed": cfg["seed"], "trials": trials, "episodes": episodes, "complete": len(records) == trials,
         "wall_s": time.perf_counter() - t0, "n_agents": game.n_agents,
     })
+    if beyond:
+        summary["trials_kept_beyond"] = beyond
     dio.write_json(run_dir / "summary.json", summary)
     if interrupted:
         raise SystemExit(130)

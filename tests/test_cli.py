@@ -70,7 +70,7 @@ def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
 @pytest.mark.parametrize("override, expected", [
     ("method=nope", "Could not find 'method/nope'; allowed: cq,"),
     ("epsilon=1.5", "epsilon must be in [0, 1], got 1.5"),
-    ("episodes=-3", "episodes must be a positive integer, got -3"),
+    ("episodes=-3", "episodes must be a positive integer or null, got -3"),
     ("no_such_key=1", "unknown config key 'no_such_key'"),
     ("env=atlantis", "Could not find 'env/atlantis'"),
     ("max_steps=0", "max_steps must be a positive integer, got 0"),

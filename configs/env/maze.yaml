@@ -1,4 +1,5 @@
 # Any maze layout file or drawing: env=maze env.layout=path/to/file.txt
-name: maze
+# (the run directory is named after the layout: its file stem and a digest of its content)
+name: ${layout_tag:${.layout}}
 kind: maze
 layout: tunnel_to_goal

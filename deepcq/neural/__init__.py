@@ -75,8 +75,13 @@ def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: 
     h = hashlib.sha256((game_digest(game, params.prelearn, seed) + repr(config.prelearning_fields())).encode())
     path = Path(cache_dir) / f"{game.name}-mlp-{h.hexdigest()[:20]}.pt"
     if path.exists():
-        saved = torch.load(path, weights_only=True)
-        return PrelearnedNets(saved["nets"], saved["steps"].numpy(), saved["replay"])
+        try:
+            saved = torch.load(path, weights_only=True)
+            return PrelearnedNets(saved["nets"], saved["steps"].numpy(), saved["replay"])
+        except Exception as exc:  # noqa: BLE001 - a truncated or foreign file: any unpickling error
+            from deepcq.run import warn_damaged_cache
+
+            warn_damaged_cache(path, exc)
     result = prelearned_nets(game, params, config, seed, pre)
     dio.torch_save(path, {"nets": result.nets, "steps": torch.from_numpy(np.ascontiguousarray(result.steps)),
                           "replay": result.replay})

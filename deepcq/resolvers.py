@@ -1,0 +1,33 @@
+"""OmegaConf resolvers the configs use (registered when ``deepcq`` is imported)."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+
+def layout_tag(spec) -> str:
+    """The run directory's name for a maze layout: a built-in layout's name, else the file's stem
+    plus a digest of its content (a drawing: ``drawing`` plus its digest), so two layouts never
+    share a run directory."""
+    from deepcq.envs.layout import BUILTIN_LAYOUTS
+
+    spec = str(spec)
+    if spec in BUILTIN_LAYOUTS:
+        return spec
+    if "\n" in spec:
+        return f"drawing-{hashlib.sha256(spec.encode()).hexdigest()[:8]}"
+    path = Path(spec)
+    stem = re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem) or "layout"
+    try:
+        return f"{stem}-{hashlib.sha256(path.read_bytes()).hexdigest()[:8]}"
+    except OSError:  # not readable: the run refuses it with its own line
+        return stem
+
+
+def register() -> None:
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("layout_tag"):
+        OmegaConf.register_new_resolver("layout_tag", layout_tag)

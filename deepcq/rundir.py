@@ -1,0 +1,134 @@
+"""What keeps a run directory to one run: a lock while a run writes it, the game it was made for,
+and no result file of an earlier run left beside a fresh one (docs/reliability.md)."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from deepcq import io as dio
+
+LOCK_NAME = ".lock"
+GAME_STAMP = "game.json"
+#: result files a fresh run removes before it starts (``trials/`` is emptied too)
+RESULT_FILES = ("summary.json", "episodes.csv", GAME_STAMP)
+
+
+class ConfigError(ValueError):
+    """A bad configuration value or an unusable run directory; the message is one line."""
+
+
+@contextlib.contextmanager
+def locked(run_dir: Path):
+    """Hold ``run_dir`` for this process: a second run into it refuses in one line. The lock is an
+    ``flock`` (through ``filelock``), which the system drops when the holder dies, so a killed run
+    never leaves it stuck."""
+    from filelock import FileLock, Timeout
+
+    lock = FileLock(run_dir / LOCK_NAME, timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise ConfigError(f"run directory {run_dir} is in use by another run; wait for it to end or choose "
+                          "another hydra.run.dir") from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+def held_by_another(run_dir: Path) -> bool:
+    """Whether another process holds ``run_dir`` now (checked without creating anything)."""
+    from filelock import FileLock, Timeout
+
+    if not (run_dir / LOCK_NAME).exists():
+        return False
+    lock = FileLock(run_dir / LOCK_NAME, timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        return True
+    lock.release()
+    return False
+
+
+def clear_results(run_dir: Path) -> None:
+    """A fresh run's first act: no summary, episode table, game stamp or trial of an earlier run is
+    left to be read as this run's."""
+    for name in RESULT_FILES:
+        (run_dir / name).unlink(missing_ok=True)
+    for old in sorted((run_dir / "trials").glob("trial_*")):
+        old.unlink()
+
+
+def clear_partial_writes(run_dir: Path) -> None:
+    """Remove the temporary files of writes a killed run left half done (``io.atomic_path``'s
+    ``.NAME.*``); called with the lock held, so no live writer owns them."""
+    for folder, names in ((run_dir, ("config.yaml", *RESULT_FILES)), (run_dir / "trials", ("trial_",))):
+        for name in names:
+            for tmp in folder.glob(f".{name}*"):
+                if tmp.is_file():
+                    tmp.unlink()
+
+
+def hash_game(h, game) -> None:
+    """Feed everything that defines a game's dynamics to the hash ``h``."""
+    for arr in (game.nbr, game.cell_rc, game.starts, game.goals, game.rewards):
+        h.update(np.ascontiguousarray(arr).tobytes())
+
+
+def game_fingerprint(game) -> str:
+    """A digest of the built game (cells, moves, starts, goals, rewards, cap): two runs with the
+    same one learned on the same game, whatever the config said."""
+    h = hashlib.sha256()
+    hash_game(h, game)
+    h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents]).encode())
+    return h.hexdigest()[:20]
+
+
+def write_game_stamp(run_dir: Path, game) -> None:
+    dio.write_json(run_dir / GAME_STAMP, {"fingerprint": game_fingerprint(game), "name": game.name,
+                                          "n_agents": game.n_agents, "n_cells": game.n_cells})
+
+
+def check_game_stamp(run_dir: Path, game, what: str = "resume") -> None:
+    """Refuse (one line) when ``run_dir`` was made for another game than ``game``, e.g. a layout file
+    edited in place since."""
+    path = run_dir / GAME_STAMP
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())["fingerprint"]
+    except (ValueError, KeyError, TypeError):
+        raise ConfigError(f"cannot {what} {run_dir}: its {GAME_STAMP} is damaged") from None
+    if old != game_fingerprint(game):
+        raise ConfigError(f"cannot {what} {run_dir}: it was made for another game than the one this "
+                          f"configuration builds (was the layout file edited?)")
+
+
+def creatable(path: Path) -> str | None:
+    """Why the directory ``path`` cannot be created or written (None when it can), found without
+    creating anything."""
+    path = Path(os.path.abspath(path))
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"{probe} is not a directory"
+    if not os.access(probe, os.W_OK | os.X_OK):
+        return f"{probe} is not writable"
+    return None
+
+
+def make_dir(path: Path, what: str) -> None:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot create the {what} {path}: {exc.strerror or exc}") from None

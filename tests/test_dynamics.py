@@ -170,6 +170,19 @@ def test_pursuit_one_touching_does_not_end():
 # -- properties over random layouts --------------------------------------------------------------
 
 
+def reachable(free, start):
+    """Free cells reachable from ``start`` (mazes with a goal out of reach are refused)."""
+    seen, stack = {start}, [start]
+    while stack:
+        r, c = stack.pop()
+        for dr, dc in ((0, -1), (1, 0), (0, 1), (-1, 0)):
+            rc = (r + dr, c + dc)
+            if 0 <= rc[0] < free.shape[0] and 0 <= rc[1] < free.shape[1] and free[rc] and rc not in seen:
+                seen.add(rc)
+                stack.append(rc)
+    return seen
+
+
 @st.composite
 def random_maze(draw):
     h, w = draw(st.integers(2, 5)), draw(st.integers(2, 5))
@@ -180,12 +193,15 @@ def random_maze(draw):
     starts = picks[:n]
     for r, c in starts:
         free[r, c] = True
+        if len(reachable(free, (r, c))) == 1:  # walled in: open a neighbour so it has a goal to reach
+            nbrs = [(r + dr, c + dc) for dr, dc in ((0, -1), (1, 0), (0, 1), (-1, 0))]
+            free[draw(st.sampled_from([rc for rc in nbrs if 0 <= rc[0] < h and 0 <= rc[1] < w]))] = True
     free_cells = [rc for rc in cells if free[rc]]
     shared = draw(st.booleans())
-    goal_pool = [rc for rc in free_cells if rc not in starts]
+    goal_pool = [rc for rc in free_cells if rc not in starts and all(rc in reachable(free, s) for s in starts)]
     goals = []
     for k in range(n):
-        options = [rc for rc in free_cells if rc != starts[k]]
+        options = sorted(reachable(free, starts[k]) - {starts[k]})
         if shared and goal_pool:
             goals.append(goal_pool[0])
         else:

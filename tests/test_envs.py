@@ -110,7 +110,7 @@ def test_step_uses_joint_step(monkeypatch):
 def test_bad_input_errors():
     env = maze_v0.parallel_env("isr")
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="action 7 of 'agent_1' out of range"):
+    with pytest.raises(ValueError, match=r"^action for agent_1 must be an integer in 0\.\.3 .*, got 7$"):
         env.step({"agent_1": 7, "agent_2": 0})
     with pytest.raises(ValueError, match="no action for live agent 'agent_2'"):
         env.step({"agent_1": 0})
@@ -122,6 +122,29 @@ def test_bad_input_errors():
         pursuit_v0.parallel_env(12)
     with pytest.raises(ValueError, match="unknown reward 'bonus'"):
         maze_v0.parallel_env("isr", rewards={"bonus": 1})
+
+
+@pytest.mark.parametrize("action", [1.7, "2", True, np.True_, "x", None, 4, -1, np.float64(1.0), np.array([1]),
+                                    np.array(2.0), np.arange(50)], ids=repr)
+def test_step_refuses_non_integer_actions_naming_agent_and_value(action):
+    """int() would take 1.7, "2" and True as moves 1, 2, 1; the refusal names the agent and the value, on one line."""
+    env = maze_v0.parallel_env("isr")
+    env.reset(seed=0)
+    with pytest.raises(ValueError) as info:
+        env.step({"agent_1": 0, "agent_2": action})
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("action for agent_2 must be an integer in 0..3")
+    shown = " ".join(repr(action).split())
+    assert message.endswith(f"got {shown}") or (len(shown) > 60 and message.endswith("..."))
+    assert env.num_steps == 0 and env.positions().tolist() == [[6, 3], [7, 0]]  # nothing moved
+
+
+@pytest.mark.parametrize("action", [1, np.int64(1), np.int8(1), np.uint16(1), np.array(1), np.array(1, dtype=np.uint8)], ids=repr)
+def test_step_takes_python_and_numpy_integers(action):
+    env = maze_v0.parallel_env("isr")
+    env.reset(seed=0)
+    env.step({"agent_1": action, "agent_2": np.int64(0)})
+    assert env.positions().tolist() == [[7, 3], [7, 0]]  # agent 1 moved down, agent 2 bumped into the edge
 
 
 @pytest.mark.parametrize(("kind", "arg"), [("maze", "isr"), ("maze", "tunnel_to_goal"), ("pursuit", 3)])

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from deepcq.envs import maze_v0, pursuit_v0
 from deepcq.envs.game import PURSUIT_PATTERNS, THESIS_PURSUIT_IDS
-from deepcq.envs.layout import BUILTIN_LAYOUTS
+from deepcq.envs.layout import BUILTIN_LAYOUTS, MAX_LAYOUT_BYTES, MAX_LAYOUT_CELLS
 from deepcq.envs.solve import min_joint_steps, single_agent_steps
 
 COMMAND = "python -m deepcq.envs.docs"
@@ -54,6 +54,24 @@ at every odd position, `|` and `-` walls, `+` corners). Goals under an agent's s
 the drawing.
 """
 
+LAYOUT_FILES = f"""\
+## Layout files
+
+`layout=` takes a built-in name, a file path or a drawing as a string (`deepcq/envs/layout.py`):
+
+- comment lines start with `;`; directives `@name NAME` and `@goal AGENT ROW,COL` (agents 1-based,
+  `(row, col)` of the cell grid) come before the drawing; blank and comment lines may come before and
+  after it, never inside it;
+- cell grids: `.` free, `#` blocked, digits `1`-`9` the agents' starts, `G` a goal shared by all;
+  thin-wall drawings (recognised by a `+`): a cell at every odd row and column, `|` and `-` walls
+  between cells, `+` corners, a border closed by `+`, `|` and `-`;
+- at most {MAX_LAYOUT_CELLS:,} grid cells (2000 x 2000, blocked cells included) and a file of at most
+  {MAX_LAYOUT_BYTES // 2**20} MiB; parsing and building such a maze takes a few seconds;
+- refused, each in one line naming the file (and the line and column where there is one): any
+  malformed drawing, a path that is a directory, missing or not UTF-8 text, and a maze in which some
+  agent cannot reach its goal even alone (it would train with every episode cut off at `max_steps`).
+"""
+
 
 def _section(env, title: str, extra: str = "") -> str:
     env.reset(seed=0)
@@ -87,6 +105,7 @@ def build() -> str:
         "`deepcq.envs.single_agent_env(env, k)` (Gymnasium) for agent `k` alone.",
         "",
         RULES,
+        LAYOUT_FILES,
         "## Mazes",
         "",
     ]

@@ -12,7 +12,8 @@ import dataclasses
 import numpy as np
 
 from deepcq.envs.dynamics import local_state
-from deepcq.envs.layout import MOVES, Layout, load_layout
+from deepcq.envs.layout import ACTIONS, MAX_LAYOUT_CELLS, MOVES, Layout, LayoutError, load_layout
+from deepcq.envs.solve import single_agent_steps
 
 #: The thesis's rewards: move, wall bump, collision, goal (docs/behaviour.md 2).
 DEFAULT_REWARDS = {"move": -1.0, "wall": -1.0, "collision": -10.0, "goal": 0.0}
@@ -119,28 +120,69 @@ class Game:
 
 
 def _graph(free: np.ndarray, blocked: np.ndarray):
+    """Cell numbering (row-major over free cells) and ``nbr``, whole arrays at a time (4 million cells in a second)."""
     height, width = free.shape
-    cell_index = np.full((height, width), -1, dtype=np.int64)
     rcs = np.argwhere(free)  # row-major
-    cell_index[rcs[:, 0], rcs[:, 1]] = np.arange(len(rcs))
+    own = np.arange(len(rcs), dtype=np.int64)
+    padded = np.full((height + 2, width + 2), -1, dtype=np.int64)  # a -1 frame: moves off the grid read -1
+    padded[rcs[:, 0] + 1, rcs[:, 1] + 1] = own
     nbr = np.empty((len(rcs), 4), dtype=np.int64)
-    for i, (r, c) in enumerate(rcs):
-        for a, (dr, dc) in enumerate(MOVES):
-            nbr[i, a] = i if blocked[r, c, a] else cell_index[r + dr, c + dc]
-    return cell_index, rcs.astype(np.int64), nbr
+    for a, (dr, dc) in enumerate(MOVES):
+        nbr[:, a] = np.where(blocked[rcs[:, 0], rcs[:, 1], a], own, padded[rcs[:, 0] + 1 + dr, rcs[:, 1] + 1 + dc])
+    return padded[1:-1, 1:-1].copy(), rcs.astype(np.int64), nbr
+
+
+def _layout_problem(layout: Layout) -> str:
+    """Why a layout cannot be built ("" if it can): too large, or a start or goal off the free cells."""
+    height, width = layout.free.shape
+    if height * width > MAX_LAYOUT_CELLS:
+        return f"grid of {height} x {width} cells exceeds the limit of {MAX_LAYOUT_CELLS:,} (MAX_LAYOUT_CELLS, 2000 x 2000)"
+    for what, cells in (("start", layout.starts), ("goal", layout.goals)):
+        for k, (r, c) in enumerate(cells):
+            if not (0 <= r < height and 0 <= c < width and layout.free[r, c]):
+                return f"{what} of agent {k + 1} at {_at((r, c))} is not a free cell"
+    return ""
+
+
+def _game_problem(layout: Layout, game: Game) -> str:
+    """Why a built maze cannot be played ("" if it can): a move off the free cells, or a goal out of reach."""
+    leaks = np.argwhere(game.nbr < 0)
+    if len(leaks):
+        cell, a = leaks[0]
+        return f"the move {ACTIONS[a]} from {_at(game.cell_rc[cell])} is not blocked but leaves the free cells"
+    unreachable = [k for k, steps in enumerate(single_agent_steps(game)) if steps < 0]
+    return "; ".join(f"agent {k + 1} cannot reach its goal {_at(layout.goals[k])} from its start {_at(layout.starts[k])}, "
+                     "even alone" for k in unreachable)
+
+
+def _at(rc) -> str:
+    """A cell as layouts write it: ``(row,col)``."""
+    return f"({rc[0]},{rc[1]})"
 
 
 def maze_game(layout: Layout | str = "tunnel_to_goal", rewards: dict | None = None, max_steps: int = DEFAULT_MAX_STEPS) -> Game:
-    """A maze game from a :class:`Layout` or anything :func:`load_layout` takes."""
+    """A maze game from a :class:`Layout` or anything :func:`load_layout` takes.
+
+    Refused with one :class:`LayoutError` line when a goal cannot be reached: such a game would
+    train without complaint, every episode cut off at ``max_steps``.
+    """
     if not isinstance(layout, Layout):
         layout = load_layout(layout)
+    source = layout.source or layout.name
+    problem = _layout_problem(layout)
+    if problem:
+        raise LayoutError(f"{source}: {problem}")
     cell_index, cell_rc, nbr = _graph(layout.free, layout.blocked)
-    return Game(
+    game = Game(
         name=layout.name, kind="maze", free=layout.free, cell_index=cell_index, cell_rc=cell_rc, nbr=nbr,
         starts=np.array([cell_index[r, c] for r, c in layout.starts], dtype=np.int64),
         goals=np.array([cell_index[r, c] for r, c in layout.goals], dtype=np.int64),
         target=-1, rewards=reward_vector(rewards), max_steps=_check_max_steps(max_steps),
     )
+    problem = _game_problem(layout, game)
+    if problem:
+        raise LayoutError(f"{source}: {problem}")
+    return game
 
 
 def _check_max_steps(max_steps) -> int:

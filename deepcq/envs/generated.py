@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from deepcq.envs.game import DEFAULT_MAX_STEPS, Game, maze_game
-from deepcq.envs.layout import MOVES, Layout
+from deepcq.envs.layout import MOVES, Layout, blocked_by_cells
 
 GOAL_MODES = ("swap", "shared")
 MIN_SIZE, MAX_SIZE = 4, 256
@@ -119,16 +119,6 @@ def _maze(size: int, pitch: int, loops: float, rng: np.random.Generator):
             free[rb:qa, c] = corridor[rb:qa, c] = True
     rooms = [np.flatnonzero(room_of.reshape(-1) == k) for k in range(nr * nc)]
     return free, room_of, corridor, rooms, degree
-
-
-def _blocked(free: np.ndarray) -> np.ndarray:
-    h, w = free.shape
-    blocked = np.ones((h, w, 4), dtype=bool)
-    padded = np.zeros((h + 2, w + 2), dtype=bool)
-    padded[1:-1, 1:-1] = free
-    for a, (dr, dc) in enumerate(MOVES):
-        blocked[:, :, a] = ~(free & padded[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w])
-    return blocked
 
 
 def _connected(free: np.ndarray, removed: set[int]) -> tuple[bool, np.ndarray]:
@@ -229,7 +219,7 @@ def generated_layout(size: int = 32, n_agents: int = 4, seed: int = 0, goal_mode
     starts, goals = _place(free, corridor, rooms, degree, n, goal_mode, place_rng, size, seed)
     rc = lambda c: divmod(int(c), size)  # noqa: E731
     return Layout(
-        name=name or f"generated-{size}x{size}-{n}a-{goal_mode}-s{seed}", free=free, blocked=_blocked(free),
+        name=name or f"generated-{size}x{size}-{n}a-{goal_mode}-s{seed}", free=free, blocked=blocked_by_cells(free),
         starts=tuple(rc(c) for c in starts), goals=tuple(rc(c) for c in goals), notation="cells",
     )
 

@@ -40,6 +40,16 @@ def agent_names(n: int) -> list[str]:
     return [f"agent_{i + 1}" for i in range(n)]
 
 
+def action_index(agent: str, action) -> int:
+    """``action`` as 0..3, refusing anything else: ``int()`` would take 1.7, "2" or True as moves."""
+    value = action[()] if isinstance(action, np.ndarray) and action.ndim == 0 else action
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool) and 0 <= value < 4:
+        return int(value)
+    shown = " ".join(repr(action).split())  # one line, whatever the value
+    shown = shown if len(shown) <= 60 else shown[:57] + "..."
+    raise ValueError(f"action for {agent} must be an integer in 0..3 (0 left, 1 down, 2 right, 3 up), got {shown}")
+
+
 class GridParallelEnv(ParallelEnv):
     """A game as a PettingZoo parallel environment.
 
@@ -118,10 +128,7 @@ class GridParallelEnv(ParallelEnv):
             if name in live:
                 if name not in actions:
                     raise ValueError(f"no action for live agent {name!r}; live agents: {live}")
-                a = int(actions[name])
-                if not 0 <= a < 4:
-                    raise ValueError(f"action {actions[name]!r} of {name!r} out of range; allowed: 0 left, 1 down, 2 right, 3 up")
-                self._actions[i] = a
+                self._actions[i] = action_index(name, actions[name])
             else:
                 self._actions[i] = 0
         g = self.game

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
 from deepcq import numba_cache
 from deepcq.envs.dynamics import joint_step_into
-from deepcq.envs.game import Game
+
+if TYPE_CHECKING:  # game.py calls this module to check reachability when it builds a maze
+    from deepcq.envs.game import Game
 
 _previous_cache = numba_cache.key_on(__name__, "deepcq.envs.dynamics")
 
@@ -67,6 +71,25 @@ def _bfs_joint(nbr, cell_rc, goals, target, rewards, starts, n_cells):
     return -1
 
 
+@njit(cache=True)
+def _bfs_single(nbr, cell):
+    dist = np.full(nbr.shape[0], -1, dtype=np.int64)
+    queue = np.empty(nbr.shape[0], dtype=np.int64)
+    dist[cell] = 0
+    queue[0] = cell
+    head, tail = 0, 1
+    while head < tail:
+        c = queue[head]
+        head += 1
+        for a in range(4):
+            m = nbr[c, a]
+            if dist[m] < 0:
+                dist[m] = dist[c] + 1
+                queue[tail] = m
+                tail += 1
+    return dist
+
+
 numba_cache.restore(_previous_cache)
 
 
@@ -84,20 +107,13 @@ def min_joint_steps(game: Game) -> int:
 
 
 def distances_from(game: Game, cell: int) -> np.ndarray:
-    """Single-agent move distances from ``cell`` to every cell (walls only; -1 unreachable)."""
-    dist = np.full(game.n_cells, -1, dtype=np.int64)
-    dist[cell] = 0
-    frontier = [cell]
-    while frontier:
-        nxt = []
-        for c in frontier:
-            for a in range(4):
-                m = game.nbr[c, a]
-                if dist[m] < 0:
-                    dist[m] = dist[c] + 1
-                    nxt.append(m)
-        frontier = nxt
-    return dist
+    """Single-agent move distances from ``cell`` to every cell (walls only; -1 unreachable).
+
+    Compiled, since every maze build calls it (the reachability check) on up to 4 million cells.
+    """
+    if not 0 <= cell < game.n_cells:
+        raise ValueError(f"cell {cell} out of range 0..{game.n_cells - 1}")
+    return _bfs_single(game.nbr, int(cell))
 
 
 def single_agent_steps(game: Game) -> list[int]:

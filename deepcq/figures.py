@@ -46,14 +46,16 @@ def draw_maze(ax, game: Game, title: str = "") -> None:
     ax.set_title(title, fontsize=9)
 
 
-def learning_curves(path: Path, curves: dict, title: str, min_steps: float | None = None, block: int = 100) -> None:
+def learning_curves(path: Path, curves: dict, title: str, min_steps: float | None = None, block: int = 100,
+                    xs: dict | None = None, xlabel: str = "episode", ylabel: str | None = None, log: bool = True) -> None:
     """One line per method: mean steps per block of episodes, averaged over trials (log scale).
 
-    A curve given as ``[trials, blocks]`` is drawn as its mean with a 10-90 percentile band over trials."""
+    A curve given as ``[trials, blocks]`` is drawn as its mean with a 10-90 percentile band over trials;
+    ``xs`` gives a curve its own x values (e.g. joint steps), by default the block ends in episodes."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     for name, curve in curves.items():
         curve = np.asarray(curve, dtype=float)
-        x = (np.arange(curve.shape[-1]) + 1) * block
+        x = xs[name] if xs and name in xs else (np.arange(curve.shape[-1]) + 1) * block
         if curve.ndim == 2:
             line = ax.plot(x, curve.mean(axis=0), label=name, lw=1.2)[0]
             if len(curve) > 1:
@@ -63,9 +65,10 @@ def learning_curves(path: Path, curves: dict, title: str, min_steps: float | Non
         ax.plot(x, curve, label=name, lw=1.2)
     if min_steps:
         ax.axhline(min_steps, color="black", ls=":", lw=1, label=f"minimum {min_steps}")
-    ax.set_yscale("log")
-    ax.set_xlabel("episode")
-    ax.set_ylabel(f"mean steps per {block} episodes")
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel or f"mean steps per {block} episodes")
     ax.set_title(title)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()

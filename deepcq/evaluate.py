@@ -97,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trial", type=int, default=0)
     ap.add_argument("--max-steps", type=int, default=200)
     ap.add_argument("--quiet", action="store_true", help="only print the number of steps")
+    ap.add_argument("--gif", type=Path, help="write the rollout as an animated GIF")
+    ap.add_argument("--mp4", type=Path, help="write the rollout as an MP4 (needs ffmpeg)")
+    ap.add_argument("--fps", type=int, default=3, help="frames per second of --gif / --mp4")
     args = ap.parse_args(argv)
     from deepcq import rundir
     from deepcq.run import ConfigError, DamagedFile, check_config, load_tables, trial_path
@@ -132,6 +135,15 @@ def main(argv: list[str] | None = None) -> int:
             print(roll.frames[t + 1])
     status = "finished" if roll.done else "did not finish"
     print(f"steps: {roll.steps} ({status}); augmented tables used in {int(roll.used_aug.any(axis=1).sum())} steps")
+    for path in filter(None, (args.gif, args.mp4)):
+        from deepcq.animate import save_rollout
+
+        try:
+            frames = save_rollout(path, game, roll, f"{method.name} on {game.name}, trial {args.trial}", fps=args.fps)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"wrote {path} ({frames} frames)")
     return 0
 
 

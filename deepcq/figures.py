@@ -28,7 +28,7 @@ def draw_maze(ax, game: Game, title: str = "") -> None:
     ax.add_patch(plt.Rectangle((-0.5, -0.5), w, h, color="0.25"))
     for c, (r, col) in enumerate(game.cell_rc):
         ax.add_patch(plt.Rectangle((col - 0.5, r - 0.5), 1, 1, color="white"))
-    segs = {0: ((-0.5, -0.5), (-0.5, 0.5)), 1: ((-0.5, 0.5), (0.5, 0.5)), 2: ((0.5, -0.5), (0.5, 0.5)),
+    segs = {0: ((-0.5, -0.5), (-0.5, 0.5)), 1: ((-0.5, 0.5), (0.5, 0.5)), 2: ((0.5, 0.5), (-0.5, 0.5)),
             3: ((-0.5, 0.5), (-0.5, -0.5))}
     for c, (r, col) in enumerate(game.cell_rc):
         for a, ((x0, x1), (y0, y1)) in segs.items():

@@ -3,6 +3,7 @@ defaults:
   - method: gpcq
   - backend: tabular
   - env: tunnel_to_goal
+  - logger: none         # csv, tensorboard, wandb: per-episode scalars through TorchRL's loggers
   - _self_
   - experiment: thesis   # after _self_: the experiment's budget wins over the defaults below
   - override hydra/launcher: joblib

@@ -18,7 +18,8 @@ Output (``--json PATH``): JSON lines, one record per measurement, with exactly t
 (``NUMBA_DISABLE_JIT=1`` in a subprocess) on the first episodes of the same seed; the table prints
 the two side by side with the speed-up, measured on those same episodes.
 
-Backends are functions in :data:`BACKENDS` (``name -> fn(games, methods, options) -> records``):
+Each backend of :data:`deepcq.backends.BACKENDS` has its benchmark in :data:`BENCHMARKS`
+(``name -> fn(games, methods, options) -> records``; a new backend adds one there):
 ``tabular`` and ``mlp`` (CQ family: ``--mlp-trials`` trials batched, ``trials`` in its records).
 """
 
@@ -41,7 +42,8 @@ from deepcq.envs.game import THESIS_PURSUIT_IDS, Game, maze_game, pursuit_game
 from deepcq.envs.layout import BUILTIN_LAYOUTS
 from deepcq.methods import CQ_FAMILY, METHODS, get_method
 from deepcq.params import Params, Prelearn
-from deepcq.tabular.learner import Prelearned, TrialResult, prelearn, run_baseline, run_cq
+from deepcq.results import Prelearned, TrialResult
+from deepcq.tabular.learner import prelearn, run_baseline, run_cq
 
 RECORD_KEYS = ("method", "env", "backend", "phase", "trials", "agent_steps", "seconds", "agent_steps_per_s")
 PHASES = ("prelearn", "multi")
@@ -295,8 +297,9 @@ def ratios(records: list[dict]) -> list[str]:
     return out
 
 
-#: backend name -> function(games, methods, options) -> records
-BACKENDS: dict[str, Callable[[dict, list, argparse.Namespace], list[dict]]] = {"tabular": bench_tabular, "mlp": bench_mlp}
+#: backend name (:data:`deepcq.backends.BACKENDS`) -> its benchmark: function(games, methods, options) -> records
+BENCHMARKS: dict[str, Callable[[dict, list, argparse.Namespace], list[dict]]] = {"tabular": bench_tabular,
+                                                                                 "mlp": bench_mlp}
 
 
 def public(rec: dict) -> dict:
@@ -368,7 +371,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--episodes", type=int, default=None, help="multi-agent episodes (default: the thesis budget, "
                     "10,000 for the CQ family, 20,000 for the baselines)")
     ap.add_argument("--prelearn-episodes", type=int, default=10_000)
-    ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BACKENDS))
+    ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BENCHMARKS))
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
     ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp CQ-family measurement")
     ap.add_argument("--mlp-profile", action="store_true", help="after each mlp CQ-family measurement, profile its rounds")
@@ -399,7 +402,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         ap.error(str(e))
     records = []
     for backend in opts.backends:
-        records += BACKENDS[backend](games, methods, opts)
+        records += BENCHMARKS[backend](games, methods, opts)
     print(table(records))
     for line in ratios(records):
         print(line)

@@ -31,8 +31,10 @@ from deepcq.claims import MIN_STEPS, thesis_tables
 from deepcq.reproduce import GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, parse_grid_args
 
 ROOT = Path(__file__).resolve().parents[1]
-BACKENDS = ("tabular", "mlp")
-WITHIN = 0.10  # the comparison's tolerance: mlp final mean steps within 10 % of tabular
+COMPARED = ("tabular", "mlp")  # the backends compared (deepcq.backends.BACKENDS has them all)
+#: the neural backend's tolerance: an mlp row matches when |mlp / tabular - 1| <= WITHIN, comparing the
+#: final mean steps (last 100 episodes of every trial, docs/behaviour.md 6) with our tabular run's
+WITHIN = 0.10
 BOOTSTRAP = 2000  # resamples of the trials for the ratio's interval
 
 
@@ -164,15 +166,18 @@ def write_docs(args: dict) -> Path:
 
 
 def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: int) -> str:
-    """The mlp prelearned networks of a game, computed once into the runner's cache (shared by the methods)."""
-    from deepcq import neural
+    """The mlp prelearning of a game (the tabular tables and the networks), computed once into the
+    runner's cache, so that the methods' runs on the game share it."""
+    from deepcq import prelearning
+    from deepcq.backends import get_backend
     from deepcq.run import check_config
 
     cfg = cell_config(method, game, trials, ["backend=mlp", *backend_overrides(extra, "mlp")], cap)
     g, m, params = check_config(cfg)
     if m.prelearns:
-        config = neural.MLPConfig.from_dict(cfg["backend"])
-        neural.cached_prelearned_nets(g, params, config, cfg["seed"], Path(cfg["cache_dir"]))
+        backend, cache_dir = get_backend("mlp"), Path(cfg["cache_dir"])
+        pre = prelearning.cached_prelearn(g, params.prelearn, cfg["seed"], cache_dir)
+        backend.prelearn(g, params, backend.check(cfg), cfg["seed"], cache_dir, pre)
     return game
 
 
@@ -192,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv)
         from deepcq.run import check_config
 
-        for backend in BACKENDS:  # fail early, with one line
+        for backend in COMPARED:  # fail early, with one line
             check_config(cell_config(args["methods"][0], args["games"][0], args["trials"],
                                      [f"backend={backend}", *backend_overrides(args["extra"], backend)]))
     except Exception as exc:
@@ -203,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = []
     for game in args["games"]:
         for method in args["methods"]:
-            for backend in BACKENDS:
+            for backend in COMPARED:
                 d = source_dir(args, method, game, backend)
                 read_only = d != run_dir(args["out"], method, game, backend)  # a complete reproduction cell
                 if not read_only and not is_done(d, args["trials"]):

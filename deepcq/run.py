@@ -15,34 +15,31 @@ interrupted run keeps what it finished and continues from there.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
 import io
 import json
-import sys
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from deepcq import io as dio
-from deepcq import rundir
+from deepcq import prelearning, rundir
+from deepcq.backends import Backend, Starts, get_backend
 from deepcq.config_check import check_values
+from deepcq.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
 from deepcq.params import Params, Prelearn
-from deepcq.tabular.learner import DEFAULT_MEMORY_LIMIT, Prelearned, TrialResult, check_memory, prelearn, run_trial
+from deepcq.results import DAMAGED, TrialResult
 
 RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
-NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv")
+NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
 
 
 ConfigError = rundir.ConfigError
-#: what reading a damaged ``.npz`` raises (truncated zip, empty file, missing member)
-DAMAGED = (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError)
 
 
 class DamagedFile(ValueError):
@@ -106,21 +103,15 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
     """Build and validate everything a run needs; raises ConfigError with one line."""
     try:
         check_values(cfg)
+        check_logger(cfg.get("logger"))
         if cfg.get("cache_dir") and (problem := rundir.creatable(Path(cfg["cache_dir"]))):
             raise ValueError(f"cache_dir {cfg['cache_dir']!r} cannot be created: {problem}")
-        backend = cfg["backend"]["name"]
-        if backend not in ("tabular", "mlp"):
-            raise ValueError(f"unknown backend {backend!r}; allowed: tabular, mlp")
+        backend = get_backend(cfg["backend"]["name"])
         method = get_method(cfg["method"]["name"])
         params = make_params(cfg)
         game = make_game(cfg["env"], cfg["max_steps"], cfg.get("rewards"))
-        if backend == "mlp":
-            from deepcq.neural.config import MLPConfig
-
-            MLPConfig.from_dict(cfg["backend"])  # one-line ValueError if bad
-        if backend == "tabular" and not method.prelearns:
-            # JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
-            check_memory(game, method.family, int(cfg.get("memory_limit", DEFAULT_MEMORY_LIMIT)))
+        # e.g. JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
+        backend.check_fits(game, method, backend.check(cfg))
     except (ValueError, KeyError, TypeError) as exc:
         # a KeyError's str() is its repr, quotes included; other messages keep their own quotes
         raise ConfigError(str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)) from None
@@ -129,50 +120,17 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
     return game, method, params
 
 
-def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
-    """The prelearning cache's key: the game, the prelearning parameters and the seed."""
-    h = hashlib.sha256()
-    rundir.hash_game(h, game)
-    h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,
-                         dataclasses.asdict(pre), seed]).encode())
-    return h.hexdigest()[:20]
-
-
-def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None) -> Prelearned:
-    """Prelearned tables, cached by every parameter that affects them (never reused across others)."""
-    if cache_dir is None:
-        return prelearn(game, pre, seed)
-    path = Path(cache_dir) / f"{game.name}-{game_digest(game, pre, seed)}.npz"
-    if path.exists():
-        try:
-            with np.load(path) as z:
-                return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
-        except DAMAGED as exc:
-            warn_damaged_cache(path, exc)
-    result = prelearn(game, pre, seed)
-    dio.savez(path, **dataclasses.asdict(result))
-    return result
-
-
-def warn_damaged_cache(path: Path, exc: Exception) -> None:
-    """One warning line; the caller recomputes the entry and writes it anew (atomically)."""
-    print(f"warning: damaged prelearning cache {path} ({type(exc).__name__}); recomputing it", file=sys.stderr)
-
-
 def trial_path(run_dir: Path, i: int) -> Path:
     return run_dir / "trials" / f"trial_{i:03d}.npz"
 
 
-def save_trial(run_dir: Path, i: int, result: TrialResult, backend: str, save_tables: str = "all") -> None:
+def save_trial(run_dir: Path, i: int, result: TrialResult, backend: Backend, save_tables: str = "all") -> None:
     records = {f: getattr(result, f) for f in RECORD_FIELDS}
     records["wall_s"] = np.array(result.wall_s)
     if save_tables == "none" or (save_tables == "first" and i > 0):
         dio.savez(trial_path(run_dir, i), **records)
-    elif backend == "tabular":
-        dio.savez(trial_path(run_dir, i), **records, **{f"table_{k}": v for k, v in result.tables.items()})
     else:
-        dio.torch_save(trial_path(run_dir, i).with_suffix(".pt"), result.tables)
-        dio.savez(trial_path(run_dir, i), **records)
+        backend.write_trial(trial_path(run_dir, i), records, result.tables)
 
 
 def load_records(run_dir: Path, i: int) -> dict | None:
@@ -242,33 +200,15 @@ def learning_curve(records: list[dict], block: int = 100) -> np.ndarray:
     return steps[:, : n_blocks * block].reshape(len(records), n_blocks, block).mean(axis=2).mean(axis=0)
 
 
-def _results(game, method, params, cfg, backend, todo, shared_pre, shared_nets, cache_dir, neural_cfg, progress):
-    """``(trial, TrialResult)`` of every trial in ``todo``, as each finishes: one at a time, or (mlp,
-    CQ family) ``backend.batch_trials`` trials trained together."""
-    from deepcq import neural
+def _starts(backend: Backend, game: Game, params: Params, settings, seed: int, cache_dir: Path) -> Starts:
+    """What the CQ-family trials start from: the tabular prelearned tables (cached, shared by every
+    backend) and the backend's own prelearning on top; once for all trials unless ``per_trial``."""
 
-    def pre_of(seed):
-        return shared_pre if shared_pre is not None else cached_prelearn(game, params.prelearn, seed, cache_dir)
+    def of_seed(s: int):
+        pre = prelearning.cached_prelearn(game, params.prelearn, s, cache_dir)
+        return backend.prelearn(game, params, settings, s, cache_dir, pre)
 
-    if backend == "mlp" and method.prelearns:
-        size = neural_cfg.batch_trials or len(todo)
-        for start in range(0, len(todo), size):
-            batch = todo[start:start + size]
-            seeds = [cfg["seed"] + i for i in batch]
-            pres = [shared_pre] if shared_pre is not None else [pre_of(s) for s in seeds]
-            nets = [shared_nets] if shared_nets is not None else [
-                neural.cached_prelearned_nets(game, params, neural_cfg, s, cache_dir, p) for s, p in zip(seeds, pres)]
-            for b, result in neural.run_batch(game, method, params, seeds, neural_cfg, pres, nets, progress=progress):
-                yield batch[b], result
-        return
-    for i in todo:
-        seed = cfg["seed"] + i
-        pre = pre_of(seed) if method.prelearns else None
-        if backend == "mlp":
-            yield i, neural.run_trial(game, method, params, seed, neural_cfg, pre=pre, progress=progress)
-        else:
-            yield i, run_trial(game, method, params, seed, pre=pre, progress=progress,
-                               memory_limit=int(cfg.get("memory_limit", 4 * 2**30)))
+    return Starts(of_seed=of_seed) if params.prelearn.per_trial else Starts(shared=of_seed(seed))
 
 
 def _config_for_compare(cfg: dict) -> dict:
@@ -321,7 +261,8 @@ def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method,
     import yaml
     from tqdm import tqdm
 
-    backend = cfg["backend"]["name"]
+    backend = get_backend(cfg["backend"]["name"])
+    settings = backend.check(cfg)
     rundir.clear_partial_writes(run_dir)
     if cfg.get("resume"):
         _check_resumable(cfg, run_dir, game)
@@ -340,26 +281,18 @@ def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method,
     if beyond:
         log(f"keeping trials {beyond[0]}-{beyond[-1]} of an earlier run with more trials on disk; "
             f"this summary reports trials 0-{trials - 1}")
-    neural = neural_cfg = None
-    if backend == "mlp":
-        from deepcq import neural
-
-        neural_cfg = neural.MLPConfig.from_dict(cfg["backend"])
-    bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend} {game.name}", unit="ep",
+    bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend.name} {game.name}", unit="ep",
                disable=not cfg.get("progress", True), leave=False)
     t0 = time.perf_counter()
     interrupted = False
     try:  # Ctrl-C anywhere from prelearning (and its compilation) on keeps what finished
-        shared_pre = shared_nets = None
-        if method.prelearns and not params.prelearn.per_trial and todo:
-            shared_pre = cached_prelearn(game, params.prelearn, cfg["seed"], cache_dir)
-            if backend == "mlp":
-                shared_nets = neural.cached_prelearned_nets(game, params, neural_cfg, cfg["seed"], cache_dir,
-                                                            shared_pre)
-        for i, result in _results(game, method, params, cfg, backend, todo, shared_pre, shared_nets, cache_dir,
-                                  neural_cfg, bar.update):
+        starts = _starts(backend, game, params, settings, cfg["seed"], cache_dir) if method.prelearns and todo else None
+        seeds = {i: cfg["seed"] + i for i in todo}
+        logger = TrialLogger(cfg, run_dir)
+        for i, result in backend.trials(game, method, params, settings, seeds, starts, bar.update):
             save_trial(run_dir, i, result, backend, cfg.get("save_tables", "all"))
             finished[i] = load_records(run_dir, i)
+            logger.log_trial(i, finished[i])
     except KeyboardInterrupt:
         interrupted = True
         log(f"interrupted: {len(finished)} of {trials} trials finished and kept; rerun with resume=true to continue")
@@ -372,7 +305,7 @@ def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method,
         dio.write_text(run_dir / "episodes.csv", episodes_csv(records))
     summary = summarize(records, game.n_agents)
     summary.update({
-        "method": method.name, "switches": method.switches(), "env": game.name, "backend": backend,
+        "method": method.name, "switches": method.switches(), "env": game.name, "backend": backend.name,
         "seed": cfg["seed"], "trials": trials, "episodes": episodes, "complete": len(records) == trials,
         "wall_s": time.perf_counter() - t0, "n_agents": game.n_agents,
     })

@@ -2,7 +2,7 @@
 
 ``scaling [--json PATH] [--figure PATH] [--sizes ...] [--agents ...]``: for every grid size and agent
 count, a generated maze (:func:`deepcq.envs.generated.generated_game`, ``goal_mode="swap"``,
-``seed=0``) and every method of :data:`SCALING_METHODS`, one record with
+``seed=0``) and every row of :data:`SCALING_ROWS` (a method on a backend), one record with
 
 * ``agent_steps_per_s``: joint steps times agents (:attr:`TrialResult.agent_steps`) per second of
   the multi-agent phase (learner construction excluded, compile excluded by a warm-up);
@@ -14,7 +14,7 @@ count, a generated maze (:func:`deepcq.envs.generated.generated_game`, ``goal_mo
 * ``augmented_pairs`` and ``w2_rows`` (CQ family): pairs opened (all agents) and stage-2 windows;
 * ``status``: ``ok``; ``refused`` (JSQ/JSAQ table over ``--memory-limit``: ``need_bytes`` says how
   much it would take); ``infeasible`` (the maze is too small for that many agents); ``skipped`` (a size
-  outside ``--mlp-sizes``); ``open`` (backend missing).
+  outside ``--mlp-sizes``).
 
 Prelearning is *not* run by default: the CQ family gets the exact single-agent tables (``Q_k`` of
 the shortest paths, ``ER_k`` the deterministic single-agent rewards), which is what prelearning
@@ -23,14 +23,18 @@ converges to; real prelearning on 128 x 128 needs more than 3,000 episodes per a
 
 ``learning [--json PATH]``: steps to goal of independent, GPCQ and GPCQwU (tabular) with real
 prelearning on generated mazes, against the exact optimum (:func:`deepcq.envs.solve.min_joint_steps`)
-where the joint search fits, else the lower bound (longest single-agent shortest path).  Methods
-named ``NAME-mlp`` (``--methods gpcq-mlp``) run the mlp backend, at ``--mlp-sizes`` and ``--mlp-agents`` only.
+where the joint search fits, else the lower bound (longest single-agent shortest path).
+
+In both studies ``--methods`` names rows, a method on a backend: ``NAME`` on the tabular backend,
+``NAME-BACKEND`` on another one of :data:`deepcq.backends.BACKENDS` (``gpcq-mlp``: at ``--mlp-sizes``,
+and for ``learning`` at ``--mlp-agents``, only); :func:`parse_row` reads them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 import tracemalloc
 from pathlib import Path
@@ -38,17 +42,20 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from deepcq.backends import Starts, get_backend
 from deepcq.envs.game import DEFAULT_REWARDS, Game
 from deepcq.envs.generated import generated_game
 from deepcq.envs.solve import MAX_JOINT_STATES, distances_from, lower_bound_steps, min_joint_steps
 from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn
-from deepcq.tabular.learner import (DEFAULT_MEMORY_LIMIT, CQLearner, Prelearned, prelearn, run_baseline, run_cq,
-                                    table_bytes)
+from deepcq.results import Prelearned
+from deepcq.tabular.learner import DEFAULT_MEMORY_LIMIT, CQLearner, prelearn, run_baseline, run_cq, table_bytes
 
 SIZES = (8, 16, 32, 64, 128)
 AGENTS = (2, 4, 8)
-SCALING_METHODS = ("independent", "jsq", "jsaq", "gpcq", "gpcq-mlp")
+#: (method, backend) rows of the scaling study
+SCALING_ROWS = (("independent", "tabular"), ("jsq", "tabular"), ("jsaq", "tabular"), ("gpcq", "tabular"),
+                ("gpcq", "mlp"))
 SCALING_COMMAND = "python -m deepcq.bench scaling --json docs/figures/scaling.json"  # figure: docs/figures/scaling.png
 LEARNING_COMMAND = "python -m deepcq.bench learning --json docs/figures/learning.json"
 RECORD_KEYS = ("size", "n_agents", "cells", "method", "backend", "status", "episodes", "agent_steps", "seconds",
@@ -57,6 +64,21 @@ RECORD_KEYS = ("size", "n_agents", "cells", "method", "backend", "status", "epis
 
 
 # -- helpers --------------------------------------------------------------------------------------
+
+
+def parse_row(text: str) -> tuple[str, str]:
+    """``--methods`` syntax: ``NAME`` (the tabular backend) or ``NAME-BACKEND`` (``gpcq-mlp``) ->
+    ``(method, backend)``, both checked; a one-line ValueError otherwise."""
+    method, _, backend = text.partition("-")
+    get_method(method)
+    get_backend(backend or "tabular")
+    return method, backend or "tabular"
+
+
+def row_name(row: tuple[str, str]) -> str:
+    """The ``--methods`` spelling of a row (the inverse of :func:`parse_row`)."""
+    method, backend = row
+    return method if backend == "tabular" else f"{method}-{backend}"
 
 
 def exact_prelearned(game: Game) -> Prelearned:
@@ -81,10 +103,7 @@ def nbytes(*objs) -> int:
     modules, optimizers), each buffer counted once."""
     seen, total = set(), 0
     stack, visited = list(objs), set()
-    try:
-        import torch
-    except ImportError:  # pragma: no cover
-        torch = None
+    torch = sys.modules.get("torch")  # tensors exist only once torch is imported (the mlp backend)
     while stack:
         o = stack.pop()
         if id(o) in visited:
@@ -127,12 +146,6 @@ def _record(**kw) -> dict:
     if rec.get("agent_steps") and rec.get("seconds"):
         rec["agent_steps_per_s"] = rec["agent_steps"] / rec["seconds"]
     return rec
-
-
-def _neural():
-    from deepcq import neural
-
-    return neural
 
 
 # -- the scaling benchmark ------------------------------------------------------------------------
@@ -183,6 +196,12 @@ def _bench_cq_once(game: Game, method: str, params: Params, pre: Prelearned, opt
                    sparse_rows=int(st.aug_q.shape[0] + st.w2_buf.shape[0]))
 
 
+def _bench_tabular(game: Game, method: str, params: Params, pre: Prelearned, opts, base: dict) -> dict:
+    if get_method(method).prelearns:
+        return _bench_cq(game, method, params, pre, opts, base)
+    return _bench_baseline(game, method, params, opts, base)
+
+
 def _bench_baseline(game: Game, method: str, params: Params, opts, base: dict) -> dict:
     m = get_method(method)
     need = table_bytes(game, m.family)
@@ -203,10 +222,12 @@ def _bench_baseline_once(game: Game, m, params: Params, opts, base: dict, need: 
                    tracemalloc_peak_bytes=peak, need_bytes=need)
 
 
-def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) -> dict:
-    neural = _neural()
+def _bench_mlp(game: Game, method: str, params: Params, pre: Prelearned, opts, base: dict) -> dict:
+    """A CQ-family method with networks (:func:`deepcq.neural.build_cq`), its ``Q_k`` fitted to ``pre``."""
+    from deepcq import neural
+
     if base["size"] not in opts.mlp_sizes:
-        return _record(**base, method="gpcq", backend="mlp", status="skipped",
+        return _record(**base, method=method, backend="mlp", status="skipped",
                        reason=f"size not in --mlp-sizes {opts.mlp_sizes} (time budget)")
     import dataclasses
 
@@ -214,10 +235,10 @@ def _bench_mlp(game: Game, params: Params, pre: Prelearned, opts, base: dict) ->
     t0 = time.perf_counter()
     cfg = neural.MLPConfig(num_threads=1)
     nets, err = fitted_nets(game, pre, cfg, opts.seed, opts.mlp_fit_steps)
-    learner, _ = neural.build_cq(short, get_method("gpcq"), params, opts.seed, cfg, pre, nets)
+    learner, _ = neural.build_cq(short, get_method(method), params, opts.seed, cfg, pre, nets)
     setup = time.perf_counter() - t0
     [(_, res)] = list(learner.train(opts.mlp_episodes))
-    return _record(**base, method="gpcq", backend="mlp", status="ok", episodes=opts.mlp_episodes,
+    return _record(**base, method=method, backend="mlp", status="ok", episodes=opts.mlp_episodes,
                    agent_steps=res.agent_steps, seconds=res.wall_s, table_bytes=nbytes(learner),
                    augmented_pairs=int(learner.aug_used[0, 0]), w2_rows=int(learner.w2_used[0, 0]), setup_s=setup,
                    reason=f"Q_k nets fitted to the exact single-agent Q ({opts.mlp_fit_steps} Adam steps, greedy "
@@ -238,6 +259,12 @@ def fitted_nets(game: Game, pre: Prelearned, cfg, seed: int, steps: int):
     return PrelearnedNets(nets, np.zeros((game.n_agents, 0), np.int64), []), agree
 
 
+#: backend -> its scaling measurement: fn(game, method, params, prelearned tables, options, record base) -> record
+MEASUREMENTS = {"tabular": _bench_tabular, "mlp": _bench_mlp}
+#: the methods each backend's measurement takes (the mlp one builds a CQ-family learner)
+MEASURED_FAMILIES = {"tabular": ("independent", "jsq", "jsaq", "cq"), "mlp": ("cq",)}
+
+
 def _warm_up(opts) -> None:
     g = generated_game(8, 2, 0, "swap", max_steps=50)
     pre = exact_prelearned(g)
@@ -245,11 +272,15 @@ def _warm_up(opts) -> None:
         run_cq(g, get_method(m), Params(), pre, 0, episodes=2)
     for m in ("independent", "jsq", "jsaq"):
         run_baseline(g, get_method(m), Params(), 0, episodes=2)
-    neural = _neural() if "gpcq-mlp" in opts.methods else None
-    if neural is not None:
+    mlp_methods = list(dict.fromkeys(m for m, b in opts.rows if b == "mlp"))
+    if mlp_methods:
+        from deepcq import neural
+
         cfg = neural.MLPConfig(num_threads=1)
-        learner, _ = neural.build_cq(g, get_method("gpcq"), Params(), 0, cfg, pre, fitted_nets(g, pre, cfg, 0, 10)[0])
-        list(learner.train(2))
+        nets = fitted_nets(g, pre, cfg, 0, 10)[0]
+        for m in mlp_methods:
+            learner, _ = neural.build_cq(g, get_method(m), Params(), 0, cfg, pre, nets)
+            list(learner.train(2))
 
 
 def scaling(opts) -> list[dict]:
@@ -262,20 +293,13 @@ def scaling(opts) -> list[dict]:
             try:
                 game = generated_game(size, n, opts.seed, "swap", max_steps=opts.max_steps)
             except ValueError as exc:
-                for meth in opts.methods:
-                    method, backend = (meth[:-4], "mlp") if meth.endswith("-mlp") else (meth, "tabular")
+                for method, backend in opts.rows:
                     records.append(_record(**base, method=method, backend=backend, status="infeasible", reason=str(exc)))
                 continue
             base["cells"] = game.n_cells
-            pre = _pre_for(game, opts, opts.seed) if any(get_method(m.removesuffix("-mlp")).prelearns
-                                                         for m in opts.methods) else None
-            for meth in opts.methods:
-                if meth == "gpcq-mlp":
-                    rec = _bench_mlp(game, params, pre, opts, base)
-                elif get_method(meth).prelearns:
-                    rec = _bench_cq(game, meth, params, pre, opts, base)
-                else:
-                    rec = _bench_baseline(game, meth, params, opts, base)
+            pre = _pre_for(game, opts, opts.seed) if any(get_method(m).prelearns for m, _ in opts.rows) else None
+            for method, backend in opts.rows:
+                rec = MEASUREMENTS[backend](game, method, params, pre, opts, base)
                 records.append(rec)
                 if opts.verbose:
                     print(_row(rec), flush=True)
@@ -442,14 +466,15 @@ def scaling_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--figure", metavar="PATH", default="docs/figures/scaling.png", help="log-log figure ('' : none)")
     ap.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
     ap.add_argument("--agents", nargs="+", type=int, default=list(AGENTS))
-    ap.add_argument("--methods", nargs="+", default=list(SCALING_METHODS), choices=SCALING_METHODS)
+    ap.add_argument("--methods", nargs="+", default=[row_name(r) for r in SCALING_ROWS], metavar="NAME[-BACKEND]",
+                    help="rows: a method on the tabular backend, or NAME-BACKEND (e.g. gpcq-mlp)")
     ap.add_argument("--budget", type=int, default=5_000_000, help="agent-steps per CQ-family measurement (at least)")
     ap.add_argument("--chunk", type=int, default=20, help="CQ episodes per training call")
     ap.add_argument("--max-episodes", type=int, default=2000, help="CQ episodes at most")
     ap.add_argument("--baseline-episodes", type=int, default=50)
     ap.add_argument("--max-steps", type=int, default=2000, help="episode cap of the generated games")
     ap.add_argument("--prelearn-episodes", type=int, default=0, help="0: exact single-agent tables (default)")
-    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(SIZES), help="sizes to run gpcq-mlp at")
+    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(SIZES), help="sizes to run the mlp rows at")
     ap.add_argument("--mlp-episodes", type=int, default=5)
     ap.add_argument("--mlp-max-steps", type=int, default=200)
     ap.add_argument("--mlp-fit-steps", type=int, default=300, help="Adam steps fitting each Q_k net to the exact Q")
@@ -461,6 +486,14 @@ def scaling_main(argv: list[str]) -> list[dict]:
     for name in ("budget", "chunk", "max_episodes", "baseline_episodes", "max_steps", "mlp_episodes", "mlp_max_steps"):
         if getattr(opts, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be a positive integer, got {getattr(opts, name)}")
+    try:
+        opts.rows = [parse_row(m) for m in opts.methods]
+    except ValueError as exc:
+        ap.error(str(exc))
+    for method, backend in opts.rows:
+        if get_method(method).family not in MEASURED_FAMILIES.get(backend, ()):
+            ap.error(f"--methods {row_name((method, backend))}: the scaling study measures "
+                     f"{', '.join(MEASURED_FAMILIES.get(backend, ())) or 'nothing'} on the {backend} backend")
     t0 = time.perf_counter()
     records = scaling(opts)
     wall = time.perf_counter() - t0
@@ -468,7 +501,7 @@ def scaling_main(argv: list[str]) -> list[dict]:
     print()
     print(compact_table(records))
     result = {"command": "python -m deepcq.bench scaling " + " ".join(argv), "wall_s": wall,
-              "config": {k: v for k, v in vars(opts).items() if k not in ("json", "figure", "verbose")},
+              "config": {k: v for k, v in vars(opts).items() if k not in ("json", "figure", "verbose", "rows")},
               "records": records, "fits": fits(records), "gpcq_speed_ratio": speed_ratios(records)}
     print(json.dumps({"fits": result["fits"], "gpcq_speed_ratio": result["gpcq_speed_ratio"], "wall_s": wall}, indent=1))
     if opts.json:
@@ -495,7 +528,7 @@ def tables_main(argv: list[str]) -> None:
 
 LEARN_SIZES = (16, 32, 64)
 LEARN_AGENTS = (2, 4)
-LEARN_METHODS = ("independent", "gpcq", "gpcqwu")  # NAME-mlp (e.g. gpcq-mlp) adds the mlp backend
+LEARN_METHODS = ("independent", "gpcq", "gpcqwu")  # rows on the tabular backend; NAME-mlp (gpcq-mlp) adds mlp ones
 LEARN_MLP_SIZES = (8,)  # neural prelearning with epsilon 0.8 is a random walk: larger mazes cost minutes per agent
 LEARN_MLP_AGENTS = (2,)
 
@@ -504,6 +537,14 @@ def optimum(game: Game) -> tuple[int, str]:
     if game.n_cells ** game.n_agents <= MAX_JOINT_STATES:
         return min_joint_steps(game), "exact"
     return lower_bound_steps(game), "lower bound"
+
+
+def _learning_settings(backend: str, opts):
+    """A backend's settings for the learning study (mlp: one thread, ``--mlp-prelearn``, ``--mlp-option``)."""
+    group = {"name": backend}
+    if backend == "mlp":
+        group.update({"num_threads": 1, "prelearn_mode": opts.mlp_prelearn, **opts.mlp_options})
+    return get_backend(backend).check({"backend": group})
 
 
 def learning(opts) -> list[dict]:
@@ -516,42 +557,34 @@ def learning(opts) -> list[dict]:
             t0 = time.perf_counter()
             pre = prelearn(game, Prelearn(episodes=pre_eps), opts.seed)
             pre_s = time.perf_counter() - t0
-            nets, nets_s = None, 0.0
-            for meth in opts.methods:
-                name, mlp = meth.removesuffix("-mlp"), meth.endswith("-mlp")
-                if mlp and (size not in opts.mlp_sizes or n not in opts.mlp_agents):
+            starts, starts_s = {}, {}  # per backend: prelearned once on a game, shared by its methods
+            for name, backend_name in opts.rows:
+                if backend_name == "mlp" and (size not in opts.mlp_sizes or n not in opts.mlp_agents):
                     continue
-                m = get_method(name)
+                m, backend = get_method(name), get_backend(backend_name)
                 episodes = opts.cq_episodes if m.prelearns else opts.baseline_episodes
                 params = Params(episodes=episodes, prelearn=Prelearn(episodes=pre_eps))
-                if mlp:
-                    from deepcq import neural
-
-                    cfg = neural.MLPConfig(**{"num_threads": 1, "prelearn_mode": opts.mlp_prelearn, **opts.mlp_options})
-                    if nets is None and m.prelearns:  # Q_k networks prelearned once, shared by the methods
-                        t1 = time.perf_counter()
-                        nets = neural.prelearned_nets(game, params, cfg, opts.seed, pre)
-                        nets_s = time.perf_counter() - t1
+                settings = _learning_settings(backend_name, opts)
+                if m.prelearns and backend_name not in starts:
+                    t1 = time.perf_counter()
+                    starts[backend_name] = backend.prelearn(game, params, settings, opts.seed, None, pre)
+                    starts_s[backend_name] = time.perf_counter() - t1
+                seeds = {trial: opts.seed + trial for trial in range(opts.trials)}
+                shared = Starts(shared=starts[backend_name]) if m.prelearns else None
+                # mlp: the CQ family's trials batched (wall_s of a trial: its share of the batch's)
+                results = [r for _, r in sorted(backend.trials(game, m, params, settings, seeds, shared, None),
+                                                key=lambda item: item[0])]
                 tails, truncs, augs, wall = [], [], [], 0.0
-                seeds = [opts.seed + trial for trial in range(opts.trials)]
-                if mlp and m.prelearns:  # the trials batched (wall_s of a trial: its share of the batch's)
-                    results = [r for _, r in sorted(neural.run_batch(game, m, params, seeds, cfg, [pre], [nets]),
-                                                    key=lambda item: item[0])]
-                elif mlp:
-                    results = (neural.run_trial(game, m, params, seed, cfg) for seed in seeds)
-                elif m.prelearns:
-                    results = (run_cq(game, m, params, pre, seed) for seed in seeds)
-                else:
-                    results = (run_baseline(game, m, params, seed) for seed in seeds)
                 for res in results:
                     tails.append(res.steps[-100:])
                     truncs.append(res.truncated[-100:])
                     augs.append(int(res.augmented[-1].sum()))
                     wall += res.wall_s
                 tail = np.concatenate(tails).astype(float)
-                prelearn_s = (pre_s + (nets_s if mlp else 0.0)) if m.prelearns else 0.0
+                prelearn_s = pre_s + starts_s[backend_name] if m.prelearns else 0.0
+                label = "mlp-fit" if backend_name == "mlp" and opts.mlp_prelearn == "fit" else backend_name
                 rec = {"size": size, "n_agents": n, "cells": game.n_cells, "goal_mode": opts.goal_mode,
-                       "method": name, "backend": ("mlp" if opts.mlp_prelearn == "dqn" else "mlp-fit") if mlp else "tabular", "trials": opts.trials,
+                       "method": name, "backend": label, "trials": opts.trials,
                        "episodes": episodes, "prelearn_episodes": pre_eps if m.prelearns else 0,
                        "prelearn_s": prelearn_s, "steps_mean": float(tail.mean()),
                        "steps_std": float(tail.std(ddof=1)) if len(tail) > 1 else 0.0,
@@ -583,9 +616,10 @@ def learning_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--sizes", nargs="+", type=int, default=list(LEARN_SIZES))
     ap.add_argument("--agents", nargs="+", type=int, default=list(LEARN_AGENTS))
-    ap.add_argument("--methods", nargs="+", default=list(LEARN_METHODS), help="NAME or NAME-mlp")
-    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(LEARN_MLP_SIZES), help="sizes for NAME-mlp")
-    ap.add_argument("--mlp-agents", nargs="+", type=int, default=list(LEARN_MLP_AGENTS), help="agents for NAME-mlp")
+    ap.add_argument("--methods", nargs="+", default=list(LEARN_METHODS), metavar="NAME[-BACKEND]",
+                    help="rows: a method on the tabular backend, or NAME-BACKEND (e.g. gpcq-mlp)")
+    ap.add_argument("--mlp-sizes", nargs="+", type=int, default=list(LEARN_MLP_SIZES), help="sizes of the mlp rows")
+    ap.add_argument("--mlp-agents", nargs="+", type=int, default=list(LEARN_MLP_AGENTS), help="agents of the mlp rows")
     ap.add_argument("--mlp-prelearn", default="dqn", choices=("dqn", "fit"),
                     help="mlp Q_k: DQN at the prelearning epsilon, or regressed on the tabular prelearned Q")
     ap.add_argument("--mlp-option", action="append", default=[], metavar="KEY=VALUE",
@@ -602,19 +636,17 @@ def learning_main(argv: list[str]) -> list[dict]:
     try:
         opts.prelearn_episodes = {int(a): int(b) for a, b in (s.split(":") for s in opts.prelearn)}
         opts.mlp_options = {k: yaml.safe_load(v) for k, v in (o.split("=", 1) for o in opts.mlp_option)}
+        opts.rows = [parse_row(m) for m in opts.methods]
         if opts.mlp_options:
-            from deepcq.neural import MLPConfig
-
-            MLPConfig(**opts.mlp_options)  # one-line ValueError on a bad key or value
-        for m in opts.methods:
-            get_method(m.removesuffix("-mlp"))
+            _learning_settings("mlp", opts)  # one-line ValueError on a bad key or value
     except ValueError as exc:
         ap.error(str(exc))
     t0 = time.perf_counter()
     records = learning(opts)
     print(learning_table(records))
     result = {"command": "python -m deepcq.bench learning " + " ".join(argv), "wall_s": time.perf_counter() - t0,
-              "config": {k: v for k, v in vars(opts).items() if k not in ("json", "verbose")}, "records": records}
+              "config": {k: v for k, v in vars(opts).items() if k not in ("json", "verbose", "rows")},
+              "records": records}
     if opts.json:
         Path(opts.json).parent.mkdir(parents=True, exist_ok=True)
         Path(opts.json).write_text(json.dumps(result, indent=1) + "\n")
@@ -623,6 +655,4 @@ def learning_main(argv: list[str]) -> list[dict]:
 
 
 if __name__ == "__main__":
-    import sys
-
     tables_main(sys.argv[1:])

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from deepcq.claims import CLAIMS_BY_KEY, load_results
-from deepcq.reproduce import GAMES, GRID_METHODS as METHODS, ROOT, cell_config, env_overrides, is_done
+from deepcq.reproduce import GAMES, GRID_METHODS, ROOT, cell_config, env_overrides, is_done
 from deepcq.run import run
 
 CACHE = ROOT / ".cache" / "prelearn"
@@ -83,7 +83,7 @@ DOES_NOT_HOLD: dict[str, str] = {
 
 def _full_results() -> dict:
     out = ROOT / "outputs" / "thesis"
-    if not all(is_done(out / g / f"{m}-tabular-seed0", 50) for g in GAMES for m in METHODS):
+    if not all(is_done(out / g / f"{m}-tabular-seed0", 50) for g in GAMES for m in GRID_METHODS):
         subprocess.run([sys.executable, "-m", "deepcq.reproduce"], cwd=ROOT, check=True)
     return load_results(out)
 

@@ -12,8 +12,10 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from deepcq import prelearning
 from deepcq import run as runmod
 from deepcq.methods import METHODS
+from deepcq.tabular import learner as tabular
 
 ROOT = Path(__file__).resolve().parents[1]
 GAMES = ["tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3"] + [f"pursuit{i}" for i in range(1, 8)]
@@ -131,7 +133,7 @@ def test_interrupt_keeps_finished_trials_and_resume_continues(tmp_path, monkeypa
                  "prelearn.episodes=200", f"cache_dir={tmp_path / 'c'}", "progress=false")
     full = runmod.run(cfg, tmp_path / "full", log=lambda *_: None)
     calls = []
-    real = runmod.run_trial
+    real = tabular.run_trial
 
     def flaky(*args, **kw):
         calls.append(1)
@@ -139,12 +141,12 @@ def test_interrupt_keeps_finished_trials_and_resume_continues(tmp_path, monkeypa
             raise KeyboardInterrupt
         return real(*args, **kw)
 
-    monkeypatch.setattr(runmod, "run_trial", flaky)
+    monkeypatch.setattr(tabular, "run_trial", flaky)
     with pytest.raises(SystemExit):
         runmod.run(cfg, tmp_path / "cut", log=lambda *_: None)
     partial = json.loads((tmp_path / "cut" / "summary.json").read_text())
     assert partial["trials_done"] == 2 and partial["complete"] is False
-    monkeypatch.setattr(runmod, "run_trial", real)
+    monkeypatch.setattr(tabular, "run_trial", real)
     resumed = runmod.run(dict(cfg, resume=True), tmp_path / "cut", log=lambda *_: None)
     assert resumed["complete"] and resumed["trials_done"] == 3
     assert (tmp_path / "cut" / "episodes.csv").read_bytes() == (tmp_path / "full" / "episodes.csv").read_bytes()
@@ -157,13 +159,13 @@ def test_prelearning_cache_is_keyed_by_parameters(tmp_path):
     from deepcq.params import Prelearn
 
     game = maze_game("isr")
-    a = runmod.cached_prelearn(game, Prelearn(episodes=100), 0, tmp_path)
-    b = runmod.cached_prelearn(game, Prelearn(episodes=100), 0, tmp_path)
-    c = runmod.cached_prelearn(game, Prelearn(episodes=100, epsilon=0.5), 0, tmp_path)
+    a = prelearning.cached_prelearn(game, Prelearn(episodes=100), 0, tmp_path)
+    b = prelearning.cached_prelearn(game, Prelearn(episodes=100), 0, tmp_path)
+    c = prelearning.cached_prelearn(game, Prelearn(episodes=100, epsilon=0.5), 0, tmp_path)
     assert len(list(tmp_path.iterdir())) == 2
     assert np.array_equal(a.q, b.q) and not np.array_equal(a.q, c.q)
     other = maze_game("isr", rewards={"collision": -5})
-    runmod.cached_prelearn(other, Prelearn(episodes=100), 0, tmp_path)
+    prelearning.cached_prelearn(other, Prelearn(episodes=100), 0, tmp_path)
     assert len(list(tmp_path.iterdir())) == 3
 
 

@@ -15,7 +15,8 @@ from deepcq.envs.game import maze_game
 from deepcq.methods import CQ_FAMILY, METHODS, get_method
 from deepcq.params import Params, Prelearn
 from deepcq.tabular import kernels
-from deepcq.tabular.learner import CQLearner, Prelearned, prelearn, run_cq, run_trial
+from deepcq.results import Prelearned
+from deepcq.tabular.learner import CQLearner, prelearn, run_cq, run_trial
 
 L, D, R, U = 0, 1, 2, 3
 

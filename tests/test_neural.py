@@ -323,3 +323,19 @@ def test_onehot_features_without_a_states_squared_matrix():
     big = OneHot(EYE_MAX_STATES + 1)
     assert big.eye is None and torch.equal(big[torch.tensor([0, EYE_MAX_STATES])].argmax(dim=1),
                                            torch.tensor([0, EYE_MAX_STATES]))
+
+
+def test_torchrl_stays_quiet_unless_asked():
+    """torchrl reads its level once, when first imported; the deepcq package, which every entry point
+    imports before it can reach torchrl (the mlp backend, the loggers), sets WARNING unless
+    RL_LOGGING_LEVEL says otherwise."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import logging, deepcq, torchrl.data; print(logging.getLogger('torchrl').level)"
+    env = {k: v for k, v in os.environ.items() if k != "RL_LOGGING_LEVEL"}
+    quiet = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    asked = subprocess.run([sys.executable, "-c", code], env={**env, "RL_LOGGING_LEVEL": "INFO"},
+                           capture_output=True, text=True, timeout=120)
+    assert quiet.stdout.split()[-1] == "30" and asked.stdout.split()[-1] == "20", quiet.stderr + asked.stderr

@@ -19,7 +19,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq import rundir
+from deepcq import prelearning, rundir
 from deepcq import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,7 +127,7 @@ def test_4_a_fresh_run_removes_the_old_results_before_it_starts(tmp_path, monkey
     def interrupted(*_a, **_k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runmod, "cached_prelearn", interrupted)
+    monkeypatch.setattr(prelearning, "cached_prelearn", interrupted)
     with pytest.raises(SystemExit):
         runmod.run(dict(cfg, seed=3), d, log=quiet)
     assert not (d / "summary.json").exists() and not (d / "episodes.csv").exists()
@@ -173,14 +173,14 @@ def test_7_a_damaged_prelearning_cache_entry_is_recomputed_with_one_warning(tmp_
     from deepcq.params import Prelearn
 
     game, pre = maze_game("isr"), Prelearn(episodes=100)
-    good = runmod.cached_prelearn(game, pre, 0, tmp_path)
+    good = prelearning.cached_prelearn(game, pre, 0, tmp_path)
     (entry,) = tmp_path.iterdir()
     entry.write_bytes(entry.read_bytes()[:50] if damage == "truncate" else b"")
-    again = runmod.cached_prelearn(game, pre, 0, tmp_path)
+    again = prelearning.cached_prelearn(game, pre, 0, tmp_path)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "damaged prelearning cache" in err[0] and str(entry) in err[0]
     assert np.array_equal(good.q, again.q) and np.array_equal(good.er, again.er)
-    runmod.cached_prelearn(game, pre, 0, tmp_path)  # the rewritten entry reads back, silently
+    prelearning.cached_prelearn(game, pre, 0, tmp_path)  # the rewritten entry reads back, silently
     assert capsys.readouterr().err == ""
 
 
@@ -191,7 +191,7 @@ def test_8_ctrl_c_during_prelearning_is_one_clean_line(tmp_path, monkeypatch):
     def interrupted(*_a, **_k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runmod, "prelearn", interrupted)
+    monkeypatch.setattr(prelearning, "prelearn", interrupted)
     lines = []
     with pytest.raises(SystemExit) as exit_info:
         runmod.run(cfg, tmp_path / "run", log=lines.append)

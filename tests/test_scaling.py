@@ -109,3 +109,17 @@ def test_plain_bench_is_unchanged_by_the_subcommands():
     recs = bench.main(["--envs", "tunnel_to_goal", "--methods", "independent", "--episodes", "3", "--no-python",
                        "--repeat", "1", "--no-pin"])
     assert [(r["method"], r["backend"]) for r in recs] == [("independent", "tabular")]
+
+
+def test_rows_name_a_method_and_a_registered_backend(capsys):
+    assert scaling.parse_row("gpcq") == ("gpcq", "tabular") and scaling.parse_row("gpcq-mlp") == ("gpcq", "mlp")
+    assert [scaling.parse_row(scaling.row_name(r)) for r in scaling.SCALING_ROWS] == list(scaling.SCALING_ROWS)
+    with pytest.raises(ValueError, match="^unknown backend 'jax'; allowed: tabular, mlp$"):
+        scaling.parse_row("gpcq-jax")
+    with pytest.raises(ValueError, match="^unknown method 'xq'"):
+        scaling.parse_row("xq-mlp")
+    for argv, problem in ((["--methods", "gpcq-jax"], "unknown backend 'jax'"),
+                          (["--methods", "jsq-mlp"], "measures cq on the mlp backend")):
+        with pytest.raises(SystemExit) as e:
+            bench.main(["scaling", *argv])
+        assert e.value.code == 2 and problem in capsys.readouterr().err.strip().splitlines()[-1]

@@ -1,28 +1,27 @@
 """The neural (``mlp``) backend: the nine methods with torchrl MLPs, replay and target networks.
 
-Public API for the runner: :class:`MLPConfig` and :func:`run_trial`.  See docs/neural.md.
+Public API, which :mod:`deepcq.backends` registers as the ``mlp`` backend: :class:`MLPConfig`,
+:func:`cached_prelearned_nets`, :func:`run_batch` and :func:`run_trial`.  See docs/neural.md.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from deepcq import io as dio
 from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
-from deepcq.tabular.learner import Prelearned, TrialResult, prelearn
-
-# torchrl logs every storage it creates at INFO; its own switch, read when it is first imported,
-# keeps a run's console quiet unless asked for (RL_LOGGING_LEVEL=INFO)
-os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
+from deepcq.prelearning import game_digest, warn_damaged_cache
+from deepcq.results import Prelearned, TrialResult
+from deepcq.tabular.learner import prelearn
 
 __all__ = ["MLPConfig", "PrelearnedNets", "run_trial", "run_batch", "build_cq", "build_batch", "prelearned_nets",
            "cached_prelearned_nets"]
@@ -69,9 +68,6 @@ def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: 
     and by the methods on a game, as the tabular prelearning is."""
     if cache_dir is None:
         return prelearned_nets(game, params, config, seed, pre)
-    from deepcq import io as dio
-    from deepcq.run import game_digest
-
     h = hashlib.sha256((game_digest(game, params.prelearn, seed) + repr(config.prelearning_fields())).encode())
     path = Path(cache_dir) / f"{game.name}-mlp-{h.hexdigest()[:20]}.pt"
     if path.exists():
@@ -79,8 +75,6 @@ def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: 
             saved = torch.load(path, weights_only=True)
             return PrelearnedNets(saved["nets"], saved["steps"].numpy(), saved["replay"])
         except Exception as exc:  # noqa: BLE001 - a truncated or foreign file: any unpickling error
-            from deepcq.run import warn_damaged_cache
-
             warn_damaged_cache(path, exc)
     result = prelearned_nets(game, params, config, seed, pre)
     dio.torch_save(path, {"nets": result.nets, "steps": torch.from_numpy(np.ascontiguousarray(result.steps)),

@@ -26,9 +26,9 @@ from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.stacked import Stacked
 from deepcq.params import Params
+from deepcq.results import Prelearned, TrialResult
 from deepcq.streams import seeded
 from deepcq.tabular import sparse
-from deepcq.tabular.learner import Prelearned, TrialResult
 
 #: arrays with one row per trial, and with one row per network, that a batch shrinks when trials finish
 PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",

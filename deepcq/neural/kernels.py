@@ -26,7 +26,7 @@ from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
 from deepcq.tabular.kernels import (EP_COLLISIONS, EP_HAS_PREV, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
-                                    NEED_AUG_ROWS, NEED_W2_ROWS, _aug_key, _augment, begin_episode, detect, find_matches,
+                                    NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, begin_episode, detect, find_matches,
                                     finish_episode, greedy, loop_scratch, pick_action, rand_int, seed_rng, table_room)
 
 __all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
@@ -295,7 +295,7 @@ def open_pair(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_s
     h, h2, v = forward_scratch(t_sizes, t_sizes)
     n_states = q.shape[1]
     row = aug_used[0]
-    _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, 0, -1)
+    augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, 0, -1)
     _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
                  offsets, off_tgt, aug_tgt, h, h2, v)
 
@@ -303,7 +303,7 @@ def open_pair(k, sk, sl, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_s
 @njit(cache=True)
 def aug_row(aug_keys, aug_rows, k, sk, sl, n_states):
     """Row of the open pair ``(s_k, s_l)`` of agent ``k``, or -1."""
-    return sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states))
+    return sparse.lookup(aug_keys, aug_rows, aug_key(k, sk, sl, n_states))
 
 
 @njit(cache=True)
@@ -385,7 +385,7 @@ def next_rows(n, aug_keys, aug_rows, n_states, next_pairs, terminal, sink, out):
         for m in range(next_pairs.shape[1]):
             row = -1
             if not terminal[g, m]:
-                row = sparse.lookup(aug_keys[b], aug_rows[b], _aug_key(k, next_pairs[g, m, 0], next_pairs[g, m, 1],
+                row = sparse.lookup(aug_keys[b], aug_rows[b], aug_key(k, next_pairs[g, m, 0], next_pairs[g, m, 1],
                                                                     n_states))
             out[g, m] = sink if row < 0 else row
 

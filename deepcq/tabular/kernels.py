@@ -148,16 +148,16 @@ def _prelearn_loop(nbr, cell_rc, height, width, starts, goals, target, random_pl
 
 
 @njit(cache=True, inline="always")
-def _aug_key(k, sk, sl, n_states):
+def aug_key(k, sk, sl, n_states):
     return (k * n_states + sk) * n_states + sl
 
 
 @njit(cache=True, inline="always")
-def _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, t_episode):
+def augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, t_episode):
     """Open the pair ``(s_k, s_l)`` of agent ``k``: its Q-values start as a copy of ``Q_k(s_k)``."""
     row = aug_used[0]
     aug_used[0] += 1
-    sparse.insert(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states), row)
+    sparse.insert(aug_keys, aug_rows, aug_key(k, sk, sl, n_states), row)
     for a in range(q.shape[2]):
         aug_q[row, a] = q[k, sk, a]
     aug_meta[row, 0] = k
@@ -225,7 +225,7 @@ def find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match
                     dup = True
             if dup:
                 continue
-            row = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s[k], s[l], n_states))
+            row = sparse.lookup(aug_keys, aug_rows, aug_key(k, s[k], s[l], n_states))
             if row >= 0:
                 match_agent[k, n_match[k]] = l
                 match_row[k, n_match[k]] = row
@@ -284,13 +284,13 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
                 w2_used[0] += 1
                 sparse.insert(w2_keys, w2_rows, key2, row2)
             full2 = push(w2_buf, w2_n, row2, r)
-            if full2 and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, s[l], n_states)) < 0:
+            if full2 and sparse.lookup(aug_keys, aug_rows, aug_key(k, sk, s[l], n_states)) < 0:
                 if significant(w2_buf[row2], er[k, sk, a], t_crit):
                     mean = 0.0
                     for i in range(w2_buf.shape[1]):
                         mean += w2_buf[row2, i]
                     cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
-                    _augment(k, sk, s[l], n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+                    augment(k, sk, s[l], n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
                              cause, episode)
     elif sw_break_deadlock and was_greedy and has_prev and not terminal and s_new[k] == prev_s[k]:
         # a two-step oscillation between an augmented pair and this unaugmented state
@@ -298,14 +298,14 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
             if l == k:
                 continue
             sl = s_new[l]
-            if sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], sl, n_states)) < 0:
+            if sparse.lookup(aug_keys, aug_rows, aug_key(k, s_new[k], sl, n_states)) < 0:
                 continue
             before = False
             for j in range(n):
                 if j != k and prev_s[j] == sl:
                     before = True
-            if before and sparse.lookup(aug_keys, aug_rows, _aug_key(k, sk, sl, n_states)) < 0:
-                _augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+            if before and sparse.lookup(aug_keys, aug_rows, aug_key(k, sk, sl, n_states)) < 0:
+                augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
                          BY_DEADLOCK, episode)
 
 
@@ -392,7 +392,7 @@ def _cq_loop(
                     else:
                         nxt = -1
                         if sw_pessimistic:
-                            nxt = sparse.lookup(aug_keys, aug_rows, _aug_key(k, s_new[k], s_new[match_agent[k, m]], n_states))
+                            nxt = sparse.lookup(aug_keys, aug_rows, aug_key(k, s_new[k], s_new[match_agent[k, m]], n_states))
                         if nxt >= 0:
                             target_value = r + gamma * row_max(aug_q[nxt])
                         else:

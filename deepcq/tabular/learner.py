@@ -6,7 +6,6 @@ loops return when a sparse table needs more rows; the driver grows it and lets t
 
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import numpy as np
@@ -15,19 +14,10 @@ from deepcq.detector import t_threshold
 from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.params import Params, Prelearn
+from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular import kernels, sparse
 
 DEFAULT_MEMORY_LIMIT = 4 * 2**30
-
-
-@dataclasses.dataclass
-class Prelearned:
-    """Per-agent single-agent tables: ``Q_k``, expected rewards ``ER_k`` and how often each was seen."""
-
-    q: np.ndarray  # [n_agents, n_states, 4]
-    er: np.ndarray  # [n_agents, n_states, 4]
-    er_n: np.ndarray  # [n_agents, n_states, 4] number of rewards averaged (0: never seen)
-    steps: np.ndarray  # [n_runs, episodes] steps per prelearning episode
 
 
 def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
@@ -59,23 +49,6 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
     if game.kind == "pursuit":
         qs, ers, ns = qs * game.n_agents, ers * game.n_agents, ns * game.n_agents
     return Prelearned(np.stack(qs), np.stack(ers), np.stack(ns), np.stack(steps))
-
-
-@dataclasses.dataclass
-class TrialResult:
-    """What one trial produced: per-episode records and the learned tables."""
-
-    steps: np.ndarray  # [episodes]
-    truncated: np.ndarray  # [episodes] bool
-    collisions: np.ndarray  # [episodes] agent-steps that took the collision penalty
-    returns: np.ndarray  # [episodes, n_agents]
-    augmented: np.ndarray  # [episodes, n_agents] augmented pairs at the end of each episode
-    tables: dict  # arrays to save (.npz)
-    wall_s: float
-
-    @property
-    def agent_steps(self) -> int:
-        return int(self.steps.sum()) * self.returns.shape[1]
 
 
 def _outputs(episodes: int, n: int):
@@ -148,13 +121,13 @@ class CQLearner:
         if self.q_aug(k, s_k, s_l) is None:
             if st.aug_used[0] + 1 > st.aug_q.shape[0] or 2 * (st.aug_used[0] + 1) > st.aug_keys.shape[0]:
                 st.grow(kernels.NEED_AUG_ROWS)
-            kernels._augment(k, s_k, s_l, self.game.n_states, st.q, st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta,
+            kernels.augment(k, s_k, s_l, self.game.n_states, st.q, st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta,
                              st.aug_used, st.aug_state_n, 0, -1)
 
     def q_aug(self, k: int, s_k: int, s_l: int) -> np.ndarray | None:
         """A view of ``Q_aug(s_k, s_l)`` of agent ``k``, or None if the pair is not augmented."""
         st = self.state
-        row = sparse.lookup(st.aug_keys, st.aug_rows, kernels._aug_key(k, s_k, s_l, self.game.n_states))
+        row = sparse.lookup(st.aug_keys, st.aug_rows, kernels.aug_key(k, s_k, s_l, self.game.n_states))
         return None if row < 0 else st.aug_q[row]
 
     def train(self, episodes: int, chunk: int = 500, progress=None) -> TrialResult:

@@ -1,0 +1,155 @@
+"""The learning backends, by the name a run's config gives them (``backend.name``): ``tabular`` and ``mlp``.
+
+The runner (:mod:`deepcq.run`) and the learning study (:mod:`deepcq.scaling`) know a backend only
+as its :class:`Backend`: how it reads and checks its settings, what its CQ-family trials start from
+on top of the tabular prelearned tables every backend shares (:mod:`deepcq.prelearning`), how it
+produces trials (one at a time, or trained together) and how it writes their tables.  A new backend
+is one more entry in :data:`BACKENDS`.  A backend with a heavy dependency imports it in its
+functions (the mlp backend's torch), so that importing this registry, and the runner, stays light.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from deepcq import io as dio
+from deepcq.envs.game import Game
+from deepcq.methods import Method
+from deepcq.params import Params
+from deepcq.results import Prelearned, TrialResult
+from deepcq.tabular import learner as tabular
+
+
+@dataclasses.dataclass(frozen=True)
+class Starts:
+    """What a run's CQ-family trials start from (a :attr:`Backend.prelearn` result): one shared by every
+    trial (the thesis prelearns once per game), or each trial's own, made from its seed when asked for."""
+
+    shared: Any = None
+    of_seed: Callable[[int], Any] | None = None
+
+    def __call__(self, seed: int) -> Any:
+        return self.shared if self.shared is not None else self.of_seed(seed)
+
+
+@dataclasses.dataclass(frozen=True)
+class Backend:
+    """A backend as the runner uses it; every field is a function of the backend's own."""
+
+    name: str
+    #: ``check(cfg) -> settings``: the backend's settings from a run config (its ``backend`` group and
+    #: whatever else it reads); a one-line ValueError if one is bad
+    check: Callable[[dict], Any]
+    #: ``check_fits(game, method, settings)``: a one-line MemoryError, before anything is allocated or
+    #: written, if the run cannot fit
+    check_fits: Callable[[Game, Method, Any], None]
+    #: ``prelearn(game, params, settings, seed, cache_dir, pre) -> start``: what a CQ-family trial of
+    #: ``seed`` starts from, given the tabular prelearned tables ``pre`` of that seed (cached in ``cache_dir``)
+    prelearn: Callable[[Game, Params, Any, int, Path | None, Prelearned], Any]
+    #: ``trials(game, method, params, settings, seeds, starts, progress)``: yields ``(trial, TrialResult)``
+    #: for every ``trial: seed`` of ``seeds`` as it finishes; ``starts`` (None for the baselines) gives
+    #: each trial's start; ``progress(n)`` is called as episodes finish
+    trials: Callable[[Game, Method, Params, Any, dict[int, int], Starts | None, Callable | None],
+                     Iterator[tuple[int, TrialResult]]]
+    #: ``write_trial(path, records, tables)``: a finished trial's files: ``records`` in ``path`` (``.npz``),
+    #: written last since that file marks the trial finished, and the learned ``tables`` in it or beside it
+    write_trial: Callable[[Path, dict, dict], None]
+
+
+def get_backend(name: str) -> Backend:
+    """The registered backend ``name``; a one-line ValueError naming the registered ones otherwise."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; allowed: {', '.join(BACKENDS)}")
+    return BACKENDS[name]
+
+
+# -- tabular: numba-compiled loops over Q-tables and sparse augmented tables -------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class TabularSettings:
+    """The tabular backend's one setting, the run config's top-level ``memory_limit``."""
+
+    memory_limit: int = tabular.DEFAULT_MEMORY_LIMIT  # bytes; JSQ/JSAQ refuse larger tables before allocating
+
+
+def _tabular_check(cfg: dict) -> TabularSettings:
+    return TabularSettings(int(cfg.get("memory_limit", tabular.DEFAULT_MEMORY_LIMIT)))
+
+
+def _tabular_check_fits(game: Game, method: Method, settings: TabularSettings) -> None:
+    if not method.prelearns:  # the CQ family's tables grow on demand; the baselines' are allocated whole
+        tabular.check_memory(game, method.family, settings.memory_limit)
+
+
+def _tabular_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned) -> Prelearned:
+    return pre  # the tables are the start
+
+
+def _tabular_trials(game, method, params, settings: TabularSettings, seeds, starts, progress):
+    """One trial at a time."""
+    for i, seed in seeds.items():
+        pre = starts(seed) if starts is not None else None
+        yield i, tabular.run_trial(game, method, params, seed, pre=pre, progress=progress,
+                                   memory_limit=settings.memory_limit)
+
+
+def _tabular_write_trial(path: Path, records: dict, tables: dict) -> None:
+    dio.savez(path, **records, **{f"table_{k}": v for k, v in tables.items()})
+
+
+# -- mlp: torchrl networks (deepcq.neural), imported on first use ------------------------------
+
+
+def _mlp_check(cfg: dict):
+    from deepcq.neural.config import MLPConfig
+
+    return MLPConfig.from_dict(cfg["backend"])
+
+
+def _mlp_check_fits(game: Game, method: Method, settings) -> None:
+    """Networks do not grow with the joint state space: nothing to refuse."""
+
+
+def _mlp_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned):
+    """The tables (the detector's ``ER_k``) and the prelearned ``Q_k`` networks, cached in ``cache_dir``."""
+    from deepcq import neural
+
+    return pre, neural.cached_prelearned_nets(game, params, settings, seed, cache_dir, pre)
+
+
+def _mlp_trials(game, method, params, settings, seeds, starts, progress):
+    """The CQ family in batches of ``batch_trials`` trials trained together (all of them when not set);
+    the baselines one at a time."""
+    from deepcq import neural
+
+    trials = list(seeds)
+    if not method.prelearns:
+        for i in trials:
+            yield i, neural.run_trial(game, method, params, seeds[i], settings, pre=None, progress=progress)
+        return
+    size = settings.batch_trials or len(trials)
+    for begin in range(0, len(trials), size):
+        batch = trials[begin:begin + size]
+        batch_seeds = [seeds[i] for i in batch]
+        if starts.shared is not None:
+            pres, nets = [starts.shared[0]], [starts.shared[1]]
+        else:
+            pres, nets = zip(*(starts(s) for s in batch_seeds))
+            pres, nets = list(pres), list(nets)
+        for b, result in neural.run_batch(game, method, params, batch_seeds, settings, pres, nets, progress=progress):
+            yield batch[b], result
+
+
+def _mlp_write_trial(path: Path, records: dict, tables: dict) -> None:
+    dio.torch_save(path.with_suffix(".pt"), tables)  # tensors and state dicts
+    dio.savez(path, **records)
+
+
+BACKENDS: dict[str, Backend] = {
+    "tabular": Backend("tabular", _tabular_check, _tabular_check_fits, _tabular_prelearn, _tabular_trials,
+                       _tabular_write_trial),
+    "mlp": Backend("mlp", _mlp_check, _mlp_check_fits, _mlp_prelearn, _mlp_trials, _mlp_write_trial),
+}

@@ -1,0 +1,54 @@
+"""The prelearning cache: the tabular single-agent tables every backend's CQ family starts from, on disk.
+
+Prelearning is the costly, shared part of a run (the thesis: 10,000 episodes per agent, once per
+game), so its tables are kept under a key of everything that affects them (:func:`game_digest`) and
+reused by the trials of a run, the methods on a game and later runs.  The mlp backend keys its
+prelearned networks on the same digest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from deepcq import io as dio
+from deepcq import rundir
+from deepcq.envs.game import Game
+from deepcq.params import Prelearn
+from deepcq.results import DAMAGED, Prelearned
+from deepcq.tabular.learner import prelearn
+
+
+def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
+    """The prelearning cache's key: the game, the prelearning parameters and the seed."""
+    h = hashlib.sha256()
+    rundir.hash_game(h, game)
+    h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,
+                         dataclasses.asdict(pre), seed]).encode())
+    return h.hexdigest()[:20]
+
+
+def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None) -> Prelearned:
+    """Prelearned tables, cached by every parameter that affects them (never reused across others)."""
+    if cache_dir is None:
+        return prelearn(game, pre, seed)
+    path = Path(cache_dir) / f"{game.name}-{game_digest(game, pre, seed)}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
+        except DAMAGED as exc:
+            warn_damaged_cache(path, exc)
+    result = prelearn(game, pre, seed)
+    dio.savez(path, **dataclasses.asdict(result))
+    return result
+
+
+def warn_damaged_cache(path: Path, exc: Exception) -> None:
+    """One warning line; the caller recomputes the entry and writes it anew (atomically)."""
+    print(f"warning: damaged prelearning cache {path} ({type(exc).__name__}); recomputing it", file=sys.stderr)

@@ -14,6 +14,12 @@ Every invocation that ran something is logged in ``out/compare.json``.  Writes
 ``docs/figures/compare_<game>_<method>.png`` (mean steps per 100 episodes, the band the 10th to
 90th percentile over trials) and ``docs/neural_compare.md``: final mean steps per backend beside
 the thesis's tabular figure, for every mlp run found under ``out`` (the invocations on top).
+
+``launcher=submitit_slurm launcher.partition=NAME`` (or ``submitit_local``, with the other
+``launcher.*`` options of :mod:`deepcq.reproduce`) runs the prelearnings as one Slurm job array,
+waits for them, then the runs as a second one; the default ``launcher=joblib`` uses ``jobs`` local
+processes.  A failed job is one line naming its run and stderr file (a game whose prelearning failed
+skips its mlp runs); the others are collected, the docs written, and the command exits 1.
 """
 
 from __future__ import annotations
@@ -28,7 +34,8 @@ import numpy as np
 from deepcq import figures
 from deepcq import io as dio
 from deepcq.claims import MIN_STEPS, thesis_tables
-from deepcq.reproduce import GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, parse_grid_args
+from deepcq.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, launch, make_executor,
+                              parse_grid_args)
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPARED = ("tabular", "mlp")  # the backends compared (deepcq.backends.BACKENDS has them all)
@@ -200,10 +207,10 @@ def main(argv: list[str] | None = None) -> int:
         for backend in COMPARED:  # fail early, with one line
             check_config(cell_config(args["methods"][0], args["games"][0], args["trials"],
                                      [f"backend={backend}", *backend_overrides(args["extra"], backend)]))
+        executor = make_executor(args, "deepcq-compare")
     except Exception as exc:
         print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    from joblib import Parallel, delayed
 
     todo = []
     for game in args["games"]:
@@ -213,23 +220,33 @@ def main(argv: list[str] | None = None) -> int:
                 read_only = d != run_dir(args["out"], method, game, backend)  # a complete reproduction cell
                 if not read_only and not is_done(d, args["trials"]):
                     todo.append((method, game, backend))
-    print(f"{len(todo)} runs to do on {args['jobs']} jobs")
+    where = f"{args['jobs']} jobs" if executor is None else f"{args['launcher']} (one job per run)"
+    print(f"{len(todo)} runs to do on {where}")
     t0 = time.perf_counter()
     first = {}  # game -> a method needing its mlp prelearning: once per game, before the runs that share it
     for m, g, b in todo:
         if b == "mlp":
             first.setdefault(g, m)
-    for game in Parallel(n_jobs=args["jobs"], return_as="generator_unordered")(
-            delayed(prelearn_game)(m, g, args["trials"], args["extra"], args["pursuit_max_steps"])
-            for g, m in first.items()):
+    failed: list[str] = []
+    prelearned = set()
+    for game in launch(args, executor, prelearn_game,
+                       [(m, g, args["trials"], args["extra"], args["pursuit_max_steps"]) for g, m in first.items()],
+                       failed, lambda call: f"prelearning of {call[1]} (with {call[0]})"):
+        prelearned.add(game)
         print(f"prelearned {game}", flush=True)
+    skipped = [c for c in todo if c[2] == "mlp" and c[1] not in prelearned]  # only where a prelearning job failed
+    failed += [f"error: {m} {g} {b} not run: the prelearning of {g} failed" for m, g, b in skipped]
+    todo = [c for c in todo if c not in skipped]
     todo.sort(key=lambda c: (c[2] != "mlp", c[1] not in ("cmu", "tunnel_to_goal3")))  # the longest first
-    results = Parallel(n_jobs=args["jobs"], return_as="generator_unordered")(
-        delayed(_timed)(m, g, b, args["trials"], str(args["out"]), args["extra"], args["pursuit_max_steps"])
-        for m, g, b in todo)
+    results = launch(args, executor, _timed,
+                     [(m, g, b, args["trials"], str(args["out"]), args["extra"], args["pursuit_max_steps"])
+                      for m, g, b in todo],
+                     failed, lambda call: f"run {call[0]} {call[1]} {call[2]}")
+    done = 0
     for method, game, backend, seconds in results:
+        done += 1
         print(f"{method:8s} {game:16s} {backend:8s} {seconds:8.1f} s", flush=True)
-    if todo:
+    if done:
         log_path = args["out"] / "compare.json"
         log = json.loads(log_path.read_text()) if log_path.exists() else {"runs": []}
         log["runs"].append({"command": "python -m deepcq.compare " + " ".join(argv), "wall_s": time.perf_counter() - t0,
@@ -237,7 +254,9 @@ def main(argv: list[str] | None = None) -> int:
         dio.write_json(log_path, log)
     path = write_docs(args)
     print(f"wrote {path}")
-    return 0
+    for line in failed:
+        print(line, file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _timed(method, game, backend, trials, out, extra, cap):

@@ -15,6 +15,8 @@ import importlib.util
 import os
 from pathlib import Path
 
+from deepcq.rundir import LOGS
+
 #: logger name -> the package it needs (None: TorchRL alone)
 LOGGERS = {"none": None, "csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}
 EXTRA = 'pip install "deepcq[logging]"'
@@ -46,7 +48,7 @@ class TrialLogger:
         from torchrl.record.loggers import CSVLogger, TensorboardLogger, WandbLogger
 
         name = f"trial_{trial:03d}"
-        log_dir = self.run_dir / "logs" / self.kind
+        log_dir = self.run_dir / LOGS / self.kind
         if self.kind == "csv":
             return CSVLogger(exp_name=name, log_dir=str(log_dir))
         if self.kind == "tensorboard":

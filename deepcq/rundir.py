@@ -7,6 +7,7 @@ import contextlib
 import hashlib
 import json
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from deepcq import io as dio
 
 LOCK_NAME = ".lock"
 GAME_STAMP = "game.json"
+LOGS = "logs"  # deepcq.loggers writes under it
 #: result files a fresh run removes before it starts (``trials/`` is emptied too)
 RESULT_FILES = ("summary.json", "episodes.csv", GAME_STAMP)
 
@@ -64,6 +66,7 @@ def clear_results(run_dir: Path) -> None:
         (run_dir / name).unlink(missing_ok=True)
     for old in sorted((run_dir / "trials").glob("trial_*")):
         old.unlink()
+    shutil.rmtree(run_dir / LOGS, ignore_errors=True)  # a logger's files of the earlier run
 
 
 def clear_partial_writes(run_dir: Path) -> None:

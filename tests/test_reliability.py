@@ -119,10 +119,10 @@ def test_3_resume_refuses_a_run_directory_made_for_another_game(tmp_path):
 
 # 4 -----------------------------------------------------------------------------------------------
 def test_4_a_fresh_run_removes_the_old_results_before_it_starts(tmp_path, monkeypatch):
-    cfg = config("method=gpcq", "env=isr", "trials=2", *QUICK, f"cache_dir={tmp_path / 'c'}")
+    cfg = config("method=gpcq", "env=isr", "trials=2", *QUICK, f"cache_dir={tmp_path / 'c'}", "logger=csv")
     d = tmp_path / "run"
     runmod.run(cfg, d, log=quiet)
-    assert (d / "summary.json").exists()
+    assert (d / "summary.json").exists() and (d / "logs" / "csv").is_dir()
 
     def interrupted(*_a, **_k):
         raise KeyboardInterrupt
@@ -131,7 +131,7 @@ def test_4_a_fresh_run_removes_the_old_results_before_it_starts(tmp_path, monkey
     with pytest.raises(SystemExit):
         runmod.run(dict(cfg, seed=3), d, log=quiet)
     assert not (d / "summary.json").exists() and not (d / "episodes.csv").exists()
-    assert not list((d / "trials").glob("trial_*"))
+    assert not list((d / "trials").glob("trial_*")) and not (d / "logs").exists()
     assert (d / "config.yaml").exists() and "seed: 3" in (d / "config.yaml").read_text()
 
 

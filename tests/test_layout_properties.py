@@ -111,7 +111,6 @@ def test_valid_layouts_parse_build_solve_and_step(case, joint_actions, seed):
         assert joint == -1 or joint >= max(expected)  # -1: agents can wall each other in for good
     env = GridParallelEnv(game, notation=layout.notation)
     env.reset(seed=seed)
-    shared_goal = len(set(goals)) == 1
     for actions in joint_actions:
         if not env.agents:
             break
@@ -120,7 +119,8 @@ def test_valid_layouts_parse_build_solve_and_step(case, joint_actions, seed):
         assert all(free[rc] for rc in rcs)  # never in a wall
         for i in range(len(rcs)):
             for j in range(i + 1, len(rcs)):
-                assert rcs[i] != rcs[j] or (shared_goal and rcs[i] == goals[0])  # never on each other
+                # never on each other, except on a goal the two share (docs/behaviour.md 2, rule 2)
+                assert rcs[i] != rcs[j] or rcs[i] == tuple(goals[i]) == tuple(goals[j])
 
 
 def _refused_in_one_line(text: str) -> str:

@@ -26,8 +26,9 @@ from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
 from deepcq.tabular.kernels import (EP_COLLISIONS, EP_HAS_PREV, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
-                                    NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, begin_episode, detect, find_matches,
-                                    finish_episode, greedy, loop_scratch, pick_action, rand_int, seed_rng, table_room)
+                                    NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, begin_episode, close_step, detect,
+                                    find_matches, finish_episode, greedy, joint_code, loop_scratch, open_step,
+                                    pick_action, playing, rand_int, seed_rng, take_step)
 
 __all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
 
@@ -205,19 +206,13 @@ def _cq_segment_loop(
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
-        room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
+        room, tgt = open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng,
+                              s, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
         if room != FINISHED:
             return room
-        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
-        tgt = ep[EP_TARGET]
-        for i in range(n):
-            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
         # 1-2: matches, the values they need from the networks, actions
         for k in range(n):
-            acted[k] = active[k]
-            n_match[k] = 0
-            if not active[k]:
-                actions[k] = 0
+            if not playing(k, active, acted, n_match, actions):
                 continue
             find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match_agent, match_row)
             if sw_update_unaugmented:  # Q_k is trained: its value now (also what a new pair copies)
@@ -229,14 +224,9 @@ def _cq_segment_loop(
                 for a in range(4):
                     aug_q[row, a] = v[a] + offsets[row, a]
             pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng)
-        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
-                               scratch_i, scratch_b)
-        ep[EP_T] += 1
+        done = take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward,
+                         collided, scratch_i, scratch_b, ep, s_new)
         ep[EP_SEG] += 1
-        for i in range(n):
-            s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
-            if collided[i]:
-                ep[EP_COLLISIONS] += 1
         # 3-6: detection (opening pairs as copies of Q_k), and the transitions of the update
         for k in range(n):
             if not acted[k]:
@@ -259,10 +249,7 @@ def _cq_segment_loop(
                             match_row[k, m])
             elif sw_update_unaugmented:
                 _record(rep_own[k], rep_own_n[k:k + 1], sk, a, r, s_new[k], term, 0, 0, 0)
-        for i in range(n):
-            prev_s[i] = s[i]
-        ep[EP_HAS_PREV] = 1
-        e = finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
+        e = close_step(done, max_steps, s, prev_s, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
         if e >= 0:
             for i in range(n):
                 c = 0
@@ -392,14 +379,6 @@ def next_rows(n, aug_keys, aug_rows, n_states, next_pairs, terminal, sink, out):
 
 # ---------------------------------------------------------------------------------------------
 # DQN acting: prelearning (one agent), independent, JSQ, JSAQ (one trial at a time)
-
-
-@njit(cache=True, inline="always")
-def joint_code(s, base):
-    c = 0
-    for i in range(s.shape[0] - 1, -1, -1):
-        c = c * base + s[i]
-    return c
 
 
 @njit(cache=True)

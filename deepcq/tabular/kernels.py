@@ -309,6 +309,58 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
                          BY_DEADLOCK, episode)
 
 
+@njit(cache=True, inline="always")
+def open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng, s,
+              aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys):
+    """The start of a joint step in either backend's loop: room for one more step's pairs (else the
+    status to grow the tables), a new episode where the last one ended, every agent's local state.
+    Returns ``(status, target cell)``."""
+    n = pos.shape[0]
+    room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
+    if room != FINISHED:
+        return room, -1
+    begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
+    tgt = ep[EP_TARGET]
+    for i in range(n):
+        s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+    return FINISHED, tgt
+
+
+@njit(cache=True, inline="always")
+def playing(k, active, acted, n_match, actions):
+    """Whether agent ``k`` chooses this step (a finished agent stays put and learns nothing)."""
+    acted[k] = active[k]
+    n_match[k] = 0
+    if not active[k]:
+        actions[k] = 0
+        return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+              scratch_i, scratch_b, ep, s_new):
+    """The joint step, its count and collisions, and the new local states; returns whether it ended the episode."""
+    done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                           scratch_i, scratch_b)
+    ep[EP_T] += 1
+    for i in range(pos.shape[0]):
+        s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
+        if collided[i]:
+            ep[EP_COLLISIONS] += 1
+    return done
+
+
+@njit(cache=True, inline="always")
+def close_step(done, max_steps, s, prev_s, ep, ret, out_steps, out_truncated, out_collisions, out_returns):
+    """The end of a joint step: the states it started from become the previous ones (BD), and a
+    finished or capped episode is recorded; returns its index, or -1."""
+    for i in range(s.shape[0]):
+        prev_s[i] = s[i]
+    ep[EP_HAS_PREV] = 1
+    return finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
+
+
 @njit(cache=True)
 def cq_run(
     # game
@@ -350,29 +402,18 @@ def _cq_loop(
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
     while ep[EP_INDEX] < end_episode:
-        room = table_room(n, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
+        room, tgt = open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng,
+                              s, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
         if room != FINISHED:
             return room
-        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
-        tgt = ep[EP_TARGET]
-        for i in range(n):
-            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
         # 1-2: matches and actions
         for k in range(n):
-            acted[k] = active[k]
-            n_match[k] = 0
-            if not active[k]:
-                actions[k] = 0
+            if not playing(k, active, acted, n_match, actions):
                 continue
             choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                           n_match, match_agent, match_row, rng)
-        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
-                                   scratch_i, scratch_b)
-        ep[EP_T] += 1
-        for i in range(n):
-            s_new[i] = local_state(cell_rc, height, width, pos[i], tgt)
-            if collided[i]:
-                ep[EP_COLLISIONS] += 1
+        done = take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward,
+                         collided, scratch_i, scratch_b, ep, s_new)
         # 3-6: detection and learning, per agent
         for k in range(n):
             if not acted[k]:
@@ -401,10 +442,7 @@ def _cq_loop(
             elif sw_update_unaugmented:
                 target_value = r if terminal else r + gamma * row_max(q[k, s_new[k]])
                 q[k, sk, a] += alpha * (target_value - q[k, sk, a])
-        for i in range(n):
-            prev_s[i] = s[i]
-        ep[EP_HAS_PREV] = 1
-        e = finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
+        e = close_step(done, max_steps, s, prev_s, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
         if e >= 0:
             for i in range(n):
                 out_aug[e, i] = 0

@@ -68,3 +68,14 @@ def check_values(cfg: dict) -> None:
         value = section[name]
         if not ok(value):
             raise ValueError(f"{key} must be {allowed}, got {value!r}")
+
+
+def flatten(cfg: dict, prefix: str = "") -> dict:
+    """``{"backend.lr": 0.001, ...}``: a nested config as dotted keys (plot labels, logger hyper-parameters)."""
+    out = {}
+    for k, v in cfg.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out

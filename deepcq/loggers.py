@@ -15,6 +15,7 @@ import importlib.util
 import os
 from pathlib import Path
 
+from deepcq.config_check import flatten
 from deepcq.rundir import LOGS
 
 #: logger name -> the package it needs (None: TorchRL alone)
@@ -65,7 +66,7 @@ class TrialLogger:
             return
         logger = self._logger(trial)
         try:
-            logger.log_hparams({k: v for k, v in _flat(self.cfg).items() if not k.startswith("hydra")})
+            logger.log_hparams({k: _hparam(v) for k, v in flatten(self.cfg).items() if not k.startswith("hydra")})
             steps, truncated = records["steps"], records["truncated"]
             returns, augmented = records["returns"], records["augmented"]
             n = returns.shape[1]
@@ -96,13 +97,6 @@ def _close(logger) -> None:
         logger.close()
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        elif isinstance(v, (int, float, str, bool)) or v is None:
-            out[f"{prefix}{k}"] = "null" if v is None else v
-        else:
-            out[f"{prefix}{k}"] = str(v)
-    return out
+def _hparam(v):
+    """A logger's hyper-parameter value: scalars as they are, null and lists as text."""
+    return "null" if v is None else v if isinstance(v, (int, float, str, bool)) else str(v)

@@ -81,16 +81,10 @@ def records(run: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def flat_config(run: Path) -> dict:
-    def walk(d, prefix=""):
-        for k, v in d.items():
-            if k in IGNORED and not prefix:
-                continue
-            if isinstance(v, dict):
-                yield from walk(v, f"{prefix}{k}.")
-            else:
-                yield f"{prefix}{k}", v
+    from deepcq.config_check import flatten
 
-    return dict(walk(yaml.safe_load((run / "config.yaml").read_text()) or {}))
+    cfg = yaml.safe_load((run / "config.yaml").read_text()) or {}
+    return flatten({k: v for k, v in cfg.items() if k not in IGNORED})
 
 
 def labels(runs: list[Path]) -> list[str]:

@@ -133,27 +133,28 @@ def save_trial(run_dir: Path, i: int, result: TrialResult, backend: Backend, sav
         backend.write_trial(trial_path(run_dir, i), records, result.tables)
 
 
+def _read_npz(path: Path, read):
+    """``read(npz)`` of the file at ``path``; :class:`DamagedFile` (one line naming it) if it is unreadable."""
+    try:
+        with np.load(path) as z:
+            return read(z)
+    except DAMAGED as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else ""
+        raise DamagedFile(f"{path} is damaged ({type(exc).__name__}{': ' + detail if detail else ''})") from None
+
+
 def load_records(run_dir: Path, i: int) -> dict | None:
     """Trial ``i``'s records, None if it has no file; :class:`DamagedFile` if the file is unreadable."""
     path = trial_path(run_dir, i)
     if not path.exists():
         return None
-    try:
-        with np.load(path) as z:
-            return {k: z[k] for k in (*RECORD_FIELDS, "wall_s")}
-    except DAMAGED as exc:
-        raise DamagedFile(f"{path} is damaged ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
-                          ) from None
+    return _read_npz(path, lambda z: {k: z[k] for k in (*RECORD_FIELDS, "wall_s")})
 
 
 def load_tables(run_dir: Path, i: int = 0) -> dict:
     """The learned tables of trial ``i`` (tabular runs); :class:`DamagedFile` if unreadable."""
-    path = trial_path(run_dir, i)
-    try:
-        with np.load(path) as z:
-            return {k[len("table_"):]: z[k] for k in z.files if k.startswith("table_")}
-    except DAMAGED as exc:
-        raise DamagedFile(f"{path} is damaged ({type(exc).__name__})") from None
+    return _read_npz(trial_path(run_dir, i),
+                     lambda z: {k[len("table_"):]: z[k] for k in z.files if k.startswith("table_")})
 
 
 def episodes_csv(records: list[dict]) -> str:

@@ -22,6 +22,7 @@ tau: 0.01
 prelearn_episodes: null     # null: prelearn.episodes (the thesis: 10,000)
 prelearn_train_every: 16
 prelearn_mode: dqn          # dqn: Q_k by DQN at the prelearning epsilon (thesis); fit: regressed on the tabular prelearned Q
+prelearn_engine: compiled   # prelearn_mode dqn: compiled (numba: acting, replay, backprop and Adam in one call) or torch (serial)
 fit_steps: 20000            # prelearn_mode fit: at most this many Adam steps per Q_k (stops when its greedy actions match the table)
 fit_lr: 0.01
 wu_prelearned_share: 0.5    # wU: share of each Q_k minibatch from the prelearning transitions

@@ -39,8 +39,8 @@ class PrelearnedNets:
 
 def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
                     pre: Prelearned | None = None) -> PrelearnedNets:
-    """Every agent's ``Q_k``: by DQN at the prelearning epsilon (docs/behaviour.md 4; ``prelearn_mode: dqn``)
-    or regressed on the tabular prelearned table ``pre.q`` (``fit``; ``pre`` is prelearned with ``seed``
+    """Every agent's ``Q_k``: by DQN at the prelearning epsilon (docs/behaviour.md 4; ``prelearn_mode: dqn``,
+    compiled or with torch as ``prelearn_engine`` says) or regressed on the tabular prelearned table ``pre.q`` (``fit``; ``pre`` is prelearned with ``seed``
     when not given), whose replay is then the maze's model transitions (:mod:`deepcq.neural.fit`)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import prelearn_nets, setup_torch
@@ -54,8 +54,14 @@ def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
         pre = prelearn(game, params.prelearn, seed) if pre is None else pre
         nets, _ = fit_q_nets(game, pre.q, config, config.fit_steps, device)
         return PrelearnedNets(nets, np.asarray(pre.steps), model_transitions(game, pre.er, pre.er_n))
-    own, _ = features(game, config.features, device)
     episodes = params.prelearn.episodes if config.prelearn_episodes is None else config.prelearn_episodes
+    if config.prelearn_engine == "compiled":
+        from deepcq.neural.compiled_dqn import prelearn_compiled
+
+        [(nets, steps, replay)] = prelearn_compiled(game, params.prelearn.gamma, params.prelearn.epsilon, config, [seed],
+                                                    episodes)
+        return PrelearnedNets(nets, steps, replay)
+    own, _ = features(game, config.features, device)
     nets, steps, replay = prelearn_nets(game, params, config, device, own, episodes)
     return PrelearnedNets([{k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for net in nets],
                           steps, replay)

@@ -11,6 +11,7 @@ TARGET_UPDATES = ("hard", "soft")
 OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
 PRELEARN_MODES = ("dqn", "fit")
+PRELEARN_ENGINES = ("compiled", "torch")
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``)
 MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials")
 
@@ -41,6 +42,7 @@ class MLPConfig:
     prelearn_episodes: int | None = None  # neural prelearning episodes of Q_k; None = params.prelearn.episodes (thesis: 10,000)
     prelearn_train_every: int = 16  # single-agent steps between training steps in prelearning
     prelearn_mode: str = "dqn"  # dqn: Q_k by DQN at the prelearning epsilon (thesis); fit: regressed on the tabular prelearned Q
+    prelearn_engine: str = "compiled"  # prelearn_mode dqn: compiled (numba, docs/neural.md "Prelearning") or torch (the serial engine)
     fit_steps: int = 20_000  # prelearn_mode fit: at most this many Adam steps per Q_k (batches of 512 states), fewer once its greedy actions match the table's
     fit_lr: float = 0.01  # prelearn_mode fit: Adam step size
     wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
@@ -56,7 +58,7 @@ class MLPConfig:
 
         for name, allowed in (("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
                               ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
-                              ("prelearn_mode", PRELEARN_MODES)):
+                              ("prelearn_mode", PRELEARN_MODES), ("prelearn_engine", PRELEARN_ENGINES)):
             if getattr(self, name) not in allowed:
                 bad(name, "one of " + ", ".join(allowed))
         hidden = self.hidden
@@ -99,8 +101,11 @@ class MLPConfig:
             raise ValueError(f"backend.buffer_size ({self.buffer_size}) must be >= backend.batch_size ({self.batch_size})")
 
     def prelearning_fields(self) -> tuple:
-        """The settings neural prelearning depends on (its cache key): all but the multi-agent-phase ones."""
-        return tuple((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in MULTI_AGENT_ONLY)
+        """The settings neural prelearning depends on (its cache key): all but the multi-agent-phase ones.
+        The torch engine's keys leave ``prelearn_engine`` out: they are those of the caches it wrote
+        before the compiled engine came."""
+        return tuple((f.name, getattr(self, f.name)) for f in dataclasses.fields(self) if f.name not in MULTI_AGENT_ONLY
+                     and not (f.name == "prelearn_engine" and self.prelearn_engine == "torch"))
 
     @classmethod
     def from_dict(cls, d: dict) -> "MLPConfig":

@@ -5,6 +5,9 @@
 ``python -m deepcq.bench scaling [--json PATH]`` and ``python -m deepcq.bench learning [--json PATH]``:
 the scaling study on generated mazes (:mod:`deepcq.scaling`, docs/scaling.md).
 
+``python -m deepcq.bench torchrl_env [--json PATH]``: the native TorchRL env against TorchRL's
+``PettingZooWrapper`` (:mod:`deepcq.torchrl_bench`, docs/torchrl_env.md).
+
 For every backend, method and game it times the multi-agent phase (``phase="multi"``) and, once per
 game, prelearning (``phase="prelearn"``, shared by the six CQ-family methods: its record's method is
 ``"cq-family"``).  ``agent_steps`` = joint steps times the number of agents that play them
@@ -364,6 +367,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         from deepcq import scaling
 
         return getattr(scaling, f"{args[0]}_main")(args[1:])
+    if args[:1] == ["torchrl_env"]:  # the native TorchRL env against PettingZooWrapper (deepcq/torchrl_bench.py)
+        from deepcq import torchrl_bench
+
+        return torchrl_bench.main(args[1:])
     ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the records as JSON lines")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), metavar="M", help=f"default: all ({', '.join(METHODS)})")

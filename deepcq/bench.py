@@ -10,7 +10,8 @@ the scaling study on generated mazes (:mod:`deepcq.scaling`, docs/scaling.md).
 
 For every backend, method and game it times the multi-agent phase (``phase="multi"``) and, once per
 game, prelearning (``phase="prelearn"``, shared by the six CQ-family methods: its record's method is
-``"cq-family"``).  ``agent_steps`` = joint steps times the number of agents that play them
+``"cq-family"``; with ``--mlp-torch-prelearning`` the mlp backend's serial torch engine is timed
+beside its compiled one, as ``"cq-family/torch"``).  ``agent_steps`` = joint steps times the number of agents that play them
 (:attr:`TrialResult.agent_steps`; prelearning has one agent per run).  Every compiled loop is run
 once on a tiny budget first, so compile and cache-load time are excluded; short runs are repeated and
 the median is reported.  The process is pinned to one CPU (the loops are single-threaded anyway).
@@ -29,6 +30,7 @@ Each backend of :data:`deepcq.backends.BACKENDS` has its benchmark in :data:`BEN
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import statistics
@@ -235,10 +237,17 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
             method = get_method(m)
             if method.prelearns:
                 if nets is None:  # prelearned once per game (as the runner does), timed apart
+                    prelearned_nets(game, Params(prelearn=Prelearn(episodes=2)), config, opts.seed)  # compile
                     t0 = time.perf_counter()
                     nets = prelearned_nets(game, params, config, opts.seed)
                     records.append(record(PRELEARN_METHOD, env, "mlp", "prelearn", int(nets.steps.sum()),
                                           time.perf_counter() - t0))
+                    if opts.mlp_torch_prelearning:  # the serial torch engine, beside it
+                        t0 = time.perf_counter()
+                        serial = prelearned_nets(game, params, dataclasses.replace(config, prelearn_engine="torch"),
+                                                 opts.seed)
+                        records.append(record(PRELEARN_METHOD + "/torch", env, "mlp", "prelearn",
+                                              int(serial.steps.sum()), time.perf_counter() - t0))
                 # a short untimed run first: one-time costs (loading compiled loops, first calls into
                 # torch) are not part of the steady rate
                 list(run_batch(game, method, params, seeds[:2], config, [pre], [nets], episodes=WARMUP_EPISODES))
@@ -382,6 +391,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
     ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp CQ-family measurement")
     ap.add_argument("--mlp-profile", action="store_true", help="after each mlp CQ-family measurement, profile its rounds")
+    ap.add_argument("--mlp-torch-prelearning", action="store_true",
+                    help="also time neural prelearning with backend.prelearn_engine=torch (the serial engine)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeat", type=int, default=5, help="repeat runs shorter than --min-seconds up to this often")
     ap.add_argument("--min-seconds", type=float, default=0.5)

@@ -109,6 +109,15 @@ def trial_curves(d: Path, block: int = 100) -> np.ndarray:
     return np.array(rows)
 
 
+def prelearn_engine(d: Path) -> str:
+    """The neural prelearning engine of the mlp run ``d``, from its ``config.yaml`` (``torch`` for runs
+    made before ``backend.prelearn_engine`` existed)."""
+    from omegaconf import OmegaConf
+
+    backend = OmegaConf.to_container(OmegaConf.load(d / "config.yaml")).get("backend", {})
+    return backend.get("prelearn_engine", "torch")
+
+
 def thesis_steps(thesis: dict, method: str, game: str):
     table = thesis["table_5_2_pursuit_steps"] if game.startswith("pursuit") else thesis["table_5_3_maze_steps"]
     return table.get(method, {}).get(game)
@@ -135,10 +144,12 @@ def write_docs(args: dict) -> Path:
               f"our tabular mean (|mlp / tabular - 1| <= {WITHIN:.2f}). Budgets are trials x episodes. p: Welch's "
               "t-test of the trials' final means (mlp against tabular); 95 % interval: of the ratio, bootstrapping "
               f"the trials of each backend ({BOOTSTRAP:,} resamples). Truncated: share of the last 100 episodes "
-              "capped, tabular / mlp.", "",
+              "capped, tabular / mlp. Prelearning: the mlp run's `backend.prelearn_engine` (runs made before the "
+              "setting existed used the torch engine, the only one then: rerun them with "
+              "`backend.prelearn_engine=torch`).", "",
               "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
-              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = {g: i for i, g in enumerate(GAMES)}
     found = sorted((p for p in out.glob("*/*-mlp-seed0/summary.json") if p.parent.parent.name in order),
                    key=lambda p: (order[p.parent.parent.name], p.parent.name))
@@ -158,7 +169,7 @@ def write_docs(args: dict) -> Path:
             f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
-            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} |")
+            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | {prelearn_engine(path.parent)} |")
         name = f"compare_{game}_{method}.png"
         curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
                                                             ("mlp", trial_curves(path.parent)))}

@@ -85,18 +85,6 @@ def measure(game_name: str, batch_size: int, steps: int, wrapper_steps: int, pol
     return out
 
 
-def pin_one_cpu(cpu: int | None) -> int | None:
-    """Restrict this process to one CPU (``cpu``, or the last allowed one), as ``python -m deepcq.bench`` does."""
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    allowed = os.sched_getaffinity(0)
-    cpu = max(allowed) if cpu is None else cpu
-    if cpu not in allowed:
-        raise ValueError(f"--cpu {cpu} is not available; allowed: {sorted(allowed)}")
-    os.sched_setaffinity(0, {cpu})
-    return cpu
-
-
 def si(x: float) -> str:
     for unit, scale in (("M", 1e6), ("k", 1e3)):
         if x >= scale:
@@ -144,4 +132,4 @@ def main(argv: list[str]) -> list[dict]:
     return records
 
 
-__all__ = ["POLICIES", "RECORD_KEYS", "main", "measure", "pin_one_cpu", "random_policy"]
+__all__ = ["POLICIES", "RECORD_KEYS", "main", "measure", "random_policy"]

@@ -16,7 +16,7 @@ from typing import Any, Callable, Iterator
 
 from deepcq import io as dio
 from deepcq.envs.game import Game
-from deepcq.methods import Method
+from deepcq.methods import THESIS_METHODS, Method
 from deepcq.params import Params
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular import learner as tabular
@@ -42,8 +42,8 @@ class Backend:
     #: ``check(cfg) -> settings``: the backend's settings from a run config (its ``backend`` group and
     #: whatever else it reads); a one-line ValueError if one is bad
     check: Callable[[dict], Any]
-    #: ``check_fits(game, method, settings)``: a one-line MemoryError, before anything is allocated or
-    #: written, if the run cannot fit
+    #: ``check_fits(game, method, settings)``: before anything is allocated or written, a one-line
+    #: ValueError if the backend does not run the method, a one-line MemoryError if the run cannot fit
     check_fits: Callable[[Game, Method, Any], None]
     #: ``prelearn(game, params, settings, seed, cache_dir, pre) -> start``: what a CQ-family trial of
     #: ``seed`` starts from, given the tabular prelearned tables ``pre`` of that seed (cached in ``cache_dir``)
@@ -80,6 +80,9 @@ def _tabular_check(cfg: dict) -> TabularSettings:
 
 
 def _tabular_check_fits(game: Game, method: Method, settings: TabularSettings) -> None:
+    if method.name not in THESIS_METHODS:  # the deep family's networks have no tabular form
+        raise ValueError(f"method {method.name} runs on backend mlp only (backend=mlp); backend tabular runs: "
+                         f"{', '.join(THESIS_METHODS)}")
     if not method.prelearns:  # the CQ family's tables grow on demand; the baselines' are allocated whole
         tabular.check_memory(game, method.family, settings.memory_limit)
 
@@ -122,7 +125,7 @@ def _mlp_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned):
 
 def _mlp_trials(game, method, params, settings, seeds, starts, progress):
     """The CQ family in batches of ``batch_trials`` trials trained together (all of them when not set);
-    the baselines one at a time."""
+    the baselines and the deep family (iql, vdn, qmix) one at a time."""
     from deepcq import neural
 
     trials = list(seeds)

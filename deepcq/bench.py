@@ -45,7 +45,7 @@ import numpy as np
 
 from deepcq.envs.game import THESIS_PURSUIT_IDS, Game, maze_game, pursuit_game
 from deepcq.envs.layout import BUILTIN_LAYOUTS
-from deepcq.methods import CQ_FAMILY, METHODS, get_method
+from deepcq.methods import CQ_FAMILY, THESIS_METHODS, get_method
 from deepcq.params import Params, Prelearn
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular.learner import prelearn, run_baseline, run_cq
@@ -382,7 +382,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         return torchrl_bench.main(args[1:])
     ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="write the records as JSON lines")
-    ap.add_argument("--methods", nargs="+", default=list(METHODS), metavar="M", help=f"default: all ({', '.join(METHODS)})")
+    ap.add_argument("--methods", nargs="+", default=list(THESIS_METHODS), metavar="M",
+                    help=f"default: the thesis's nine ({', '.join(THESIS_METHODS)})")
     ap.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), metavar="E", help=f"default: {' '.join(DEFAULT_ENVS)}")
     ap.add_argument("--episodes", type=int, default=None, help="multi-agent episodes (default: the thesis budget, "
                     "10,000 for the CQ family, 20,000 for the baselines)")
@@ -408,6 +409,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         return []
     try:
         methods = [get_method(m).name for m in opts.methods]
+        if other := [m for m in methods if m not in THESIS_METHODS]:  # the deep family has no kernel loop to time
+            raise ValueError(f"--methods: the benchmark times the thesis's methods ({', '.join(THESIS_METHODS)}), "
+                             f"not {other[0]}")
         games = {e: game_by_name(e) for e in opts.envs}
         if opts.episodes is not None and opts.episodes < 1:
             raise ValueError(f"--episodes must be a positive integer, got {opts.episodes}")

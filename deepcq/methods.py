@@ -1,7 +1,8 @@
-"""The nine learning methods as data: a name-to-switches registry shared by both backends.
+"""The learning methods as data: a name-to-switches registry shared by the backends.
 
 The CQ family is one learner with the four switches of docs/behaviour.md section 5; the baselines are
-plain Q-learners that differ in what they condition on.
+plain Q-learners that differ in what they condition on.  The deep family (IQL, VDN, QMIX: deep MARL
+methods built from TorchRL's parts, docs/deep_baselines_methods.md) runs on the mlp backend only.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ class Method:
     """A learning method: its family and, for the CQ family, its switches."""
 
     name: str
-    family: str  # "cq", "independent", "jsq" or "jsaq"
+    family: str  # "cq", "independent", "jsq", "jsaq" or "deep"
     greedy: bool = False  # G: greedy (not epsilon-greedy) on Q_k in unaugmented states
     pessimistic: bool = False  # P: bootstrap from Q_aug when the next pair is augmented
     break_deadlock: bool = False  # BD: augment on a two-step oscillation
@@ -40,10 +41,16 @@ METHODS: dict[str, Method] = {
         Method("gpcq", "cq", greedy=True, pessimistic=True),
         Method("gpcqbd", "cq", greedy=True, pessimistic=True, break_deadlock=True),
         Method("gpcqwu", "cq", greedy=True, pessimistic=True, update_unaugmented=True),
+        Method("iql", "deep"),
+        Method("vdn", "deep"),
+        Method("qmix", "deep"),
     )
 }
 BASELINES = ("independent", "jsq", "jsaq")
 CQ_FAMILY = ("cq", "gcq", "pcq", "gpcq", "gpcqbd", "gpcqwu")
+#: the thesis's nine methods, which every backend runs (the tabular backend runs only these)
+THESIS_METHODS = BASELINES + CQ_FAMILY
+DEEP = ("iql", "vdn", "qmix")
 
 
 def get_method(name: str) -> Method:

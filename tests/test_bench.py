@@ -5,7 +5,7 @@ import json
 import pytest
 
 from deepcq import bench
-from deepcq.methods import METHODS
+from deepcq.methods import THESIS_METHODS
 
 
 def test_bench_writes_one_record_per_measurement(tmp_path):
@@ -22,7 +22,7 @@ def test_bench_writes_one_record_per_measurement(tmp_path):
     compiled = [(r["method"], r["env"], r["phase"]) for r in lines if r["backend"] == "tabular"]
     python = [(r["method"], r["env"], r["phase"]) for r in lines if r["backend"] == "tabular-python"]
     expect = [(bench.PRELEARN_METHOD, e, "prelearn") for e in ("tunnel_to_goal", "isr")]
-    expect += [(m, e, "multi") for e in ("tunnel_to_goal", "isr") for m in METHODS]
+    expect += [(m, e, "multi") for e in ("tunnel_to_goal", "isr") for m in THESIS_METHODS]
     assert sorted(compiled) == sorted(expect) and sorted(python) == sorted(expect)
 
 
@@ -43,7 +43,8 @@ def test_target_check_flags_slow_cq_methods_on_isr_and_cmu():
 
 
 @pytest.mark.parametrize("args, problem", [(["--envs", "nowhere"], "unknown env"), (["--methods", "xq"], "unknown method"),
-                                           (["--episodes", "0"], "--episodes")])
+                                           (["--episodes", "0"], "--episodes"),
+                                           (["--methods", "qmix"], "times the thesis's methods")])
 def test_bench_rejects_bad_arguments_in_one_line(args, problem, capsys):
     with pytest.raises(SystemExit) as info:
         bench.main(args)

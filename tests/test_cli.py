@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 
 from deepcq import prelearning
 from deepcq import run as runmod
-from deepcq.methods import METHODS
+from deepcq.methods import METHODS, THESIS_METHODS
 from deepcq.tabular import learner as tabular
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +39,7 @@ def train(tmp_path: Path, *overrides: str, check=True) -> subprocess.CompletedPr
 TINY = ("experiment=quick", "trials=2", "episodes=30", "prelearn.episodes=200", "max_steps=300")
 
 
-@pytest.mark.parametrize("method", list(METHODS))
+@pytest.mark.parametrize("method", THESIS_METHODS)
 def test_every_method_runs_on_every_game(tmp_path, method):
     for game in GAMES:
         out = tmp_path / game

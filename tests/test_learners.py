@@ -12,7 +12,7 @@ import pytest
 
 from deepcq.envs.dynamics import joint_step
 from deepcq.envs.game import maze_game
-from deepcq.methods import CQ_FAMILY, METHODS, get_method
+from deepcq.methods import CQ_FAMILY, THESIS_METHODS, get_method
 from deepcq.params import Params, Prelearn
 from deepcq.tabular import kernels
 from deepcq.results import Prelearned
@@ -420,7 +420,7 @@ def test_pursuit_expected_rewards_are_the_mean_of_the_last_20_rewards_seen():
 _FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 
 
-@pytest.mark.parametrize("method", list(METHODS))
+@pytest.mark.parametrize("method", THESIS_METHODS)
 def test_a_seed_gives_bit_identical_results_and_seeds_differ(method):
     game = maze_game("tunnel_to_goal", max_steps=200)
     params = Params(episodes=60, prelearn=Prelearn(episodes=200))

@@ -31,3 +31,25 @@ batch_trials: null          # trials trained together (CQ family); null: all tri
 device: cpu
 num_threads: 0
 deterministic: true
+deep:                       # methods iql, vdn, qmix (deepcq/neural/marl.py, docs/deep_baselines_methods.md); BenchMARL's default where one is named
+  envs: 32                  # copies of the game stepped together (native TorchRL env); BenchMARL off_policy_n_envs_per_worker: 10
+  frames: null              # frame budget (joint steps over all copies); null: the run's episodes, counted over all copies
+  steps_per_batch: 4        # joint steps of every copy per collection (collector frames_per_batch = envs * this)
+  updates_per_batch: 4      # optimizer steps per collection: 1 per 32 frames (BenchMARL: 1000 per 6000 frames)
+  batch_size: 128           # BenchMARL off_policy_train_batch_size
+  buffer_size: 100000       # BenchMARL off_policy_memory_size: 1,000,000
+  hidden: [256, 256]        # BenchMARL mlp num_cells
+  activation: tanh          # BenchMARL mlp activation_class: torch.nn.Tanh
+  share_params: true        # BenchMARL share_params / share_policy_params (plus the agent's index as input)
+  mixer_embed_dim: 32       # qmix; BenchMARL qmix.yaml mixing_embed_dim
+  lr: 0.001                 # BenchMARL lr: 0.00005 (did not learn TunnelToGoal in 400 episodes)
+  adam_eps: 0.000001        # BenchMARL adam_eps
+  grad_clip: 5.0            # BenchMARL clip_grad_val (clip_grad_norm: true); 0: none
+  gamma: 0.99               # BenchMARL gamma (the run's gamma is the tabular learners')
+  eps_init: 0.8             # BenchMARL exploration_eps_init
+  eps_end: 0.01             # BenchMARL exploration_eps_end
+  anneal: null              # frames; null: the first third of the budget (BenchMARL exploration_anneal_frames: null)
+  target_update: hard       # hard or soft (BenchMARL soft_target_update: true, which lagged at 1 update per 32 frames)
+  tau: 0.005                # soft; BenchMARL polyak_tau
+  target_period: 5          # hard: optimizer steps between copies; BenchMARL hard_target_update_frequency
+  loss: l2                  # l2, smooth_l1 or l1; BenchMARL loss_function

@@ -1,4 +1,5 @@
-"""The neural (``mlp``) backend: the nine methods with torchrl MLPs, replay and target networks.
+"""The neural (``mlp``) backend: the nine methods with torchrl MLPs, replay and target networks, and
+the deep family (iql, vdn, qmix) from TorchRL's multi-agent parts.
 
 Public API, which :mod:`deepcq.backends` registers as the ``mlp`` backend: :class:`MLPConfig`,
 :func:`cached_prelearned_nets`, :func:`run_batch` and :func:`run_trial`.  See docs/neural.md.
@@ -131,7 +132,8 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
               pre: Prelearned | None = None, episodes: int | None = None, progress=None,
               nets: PrelearnedNets | None = None) -> TrialResult:
     """One trial of any method with the mlp backend (docs/behaviour.md 4-5 with networks); CQ-family
-    methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`)."""
+    methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`); the deep
+    family trains on the native TorchRL env (:func:`deepcq.neural.marl_trial.run_deep_trial`)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import DQN, setup_torch
     from deepcq.neural.nets import features
@@ -144,6 +146,10 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
                                        [nets] if nets is not None else None, episodes, progress))
         result.wall_s = time.perf_counter() - t0
         return result
+    if method.family == "deep":
+        from deepcq.neural.marl_trial import run_deep_trial
+
+        return run_deep_trial(game, method, seed, config, episodes, progress)
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)
     own, _ = features(game, config.features, device)

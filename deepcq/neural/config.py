@@ -12,8 +12,91 @@ OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
 PRELEARN_MODES = ("dqn", "fit")
 PRELEARN_ENGINES = ("compiled", "torch")
-#: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``)
-MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials")
+#: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``);
+#: ``deep`` (the iql/vdn/qmix settings) never prelearns either
+MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials", "deep")
+#: torchrl's ``distance_loss`` names, which DQNLoss and QMixerLoss take (BenchMARL: l2)
+DEEP_LOSSES = ("l2", "smooth_l1", "l1")
+
+
+@dataclasses.dataclass(frozen=True)
+class DeepConfig:
+    """The settings of the deep MARL methods ``iql``, ``vdn`` and ``qmix`` (``backend.deep.*``): a group
+    of their own, since they share nothing with the CQ family's networks.  Defaults are BenchMARL's
+    where they fit a grid on a CPU; docs/deep_baselines_methods.md gives each one's source."""
+
+    envs: int = 32  # B: copies of the game stepped together (one native TorchRL env, deepcq.envs.torchrl_env)
+    frames: int | None = None  # frame budget: joint steps summed over the copies; None = the run's episodes
+    steps_per_batch: int = 4  # joint steps of every copy per collection (the collector's frames_per_batch / envs)
+    updates_per_batch: int = 4  # optimizer steps after each collection: one per 32 frames (BenchMARL: one per 6)
+    batch_size: int = 128  # transitions per optimizer step (BenchMARL off_policy_train_batch_size)
+    buffer_size: int = 100_000  # replay transitions kept (BenchMARL: 1,000,000)
+    hidden: tuple = (256, 256)  # the per-agent Q network's hidden widths (BenchMARL mlp num_cells)
+    activation: str = "tanh"  # BenchMARL: torch.nn.Tanh
+    share_params: bool = True  # one Q network for all agents, fed the agent's index too (BenchMARL share_params)
+    mixer_embed_dim: int = 32  # qmix: QMixer's mixing_embed_dim (BenchMARL qmix.yaml)
+    lr: float = 1e-3  # Adam (BenchMARL: 5e-5, too slow for a short run here)
+    adam_eps: float = 1e-6  # BenchMARL adam_eps
+    grad_clip: float = 5.0  # max gradient norm, 0 = none (BenchMARL clip_grad_val with clip_grad_norm)
+    gamma: float = 0.99  # BenchMARL gamma
+    eps_init: float = 0.8  # EGreedyModule's annealed epsilon: from (BenchMARL exploration_eps_init) ...
+    eps_end: float = 0.01  # ... to (BenchMARL exploration_eps_end) ...
+    anneal: int | None = None  # ... over this many frames; None = the first third of the budget (BenchMARL)
+    target_update: str = "hard"  # HardUpdate or SoftUpdate (BenchMARL: soft, which lags at our update rate)
+    tau: float = 0.005  # soft: polyak rate (BenchMARL polyak_tau)
+    target_period: int = 5  # hard: optimizer steps between copies (BenchMARL hard_target_update_frequency)
+    loss: str = "l2"  # BenchMARL loss_function
+
+    def __post_init__(self):
+        def bad(name, allowed):
+            raise ValueError(f"backend.deep.{name} must be {allowed}, got {getattr(self, name)!r}")
+
+        def integer(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        for name in ("envs", "steps_per_batch", "updates_per_batch", "batch_size", "buffer_size", "mixer_embed_dim",
+                     "target_period"):
+            if not integer(getattr(self, name)) or getattr(self, name) < 1:
+                bad(name, "a positive integer")
+        for name in ("frames", "anneal"):
+            v = getattr(self, name)
+            if v is not None and (not integer(v) or v < 1):
+                bad(name, "a positive integer or null")
+        for name, allowed in (("activation", ACTIVATIONS), ("target_update", TARGET_UPDATES), ("loss", DEEP_LOSSES)):
+            if getattr(self, name) not in allowed:
+                bad(name, "one of " + ", ".join(allowed))
+        hidden = (self.hidden,) if integer(self.hidden) else self.hidden
+        if not isinstance(hidden, (list, tuple)) or not hidden or not all(integer(h) and h > 0 for h in hidden):
+            bad("hidden", "a non-empty list of positive integers")
+        object.__setattr__(self, "hidden", tuple(hidden))
+        for name, lo, hi in (("lr", 0.0, 10.0), ("adam_eps", 0.0, 1.0), ("tau", 0.0, 1.0), ("gamma", 0.0, 1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= hi:
+                bad(name, f"a number in ({lo:g}, {hi:g}]")
+        for name in ("eps_init", "eps_end"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                bad(name, "a number in [0, 1]")
+        if isinstance(self.grad_clip, bool) or not isinstance(self.grad_clip, (int, float)) or self.grad_clip < 0:
+            bad("grad_clip", "a number >= 0")
+        if not isinstance(self.share_params, bool):
+            bad("share_params", "true or false")
+        if self.buffer_size < self.batch_size:
+            raise ValueError(f"backend.deep.buffer_size ({self.buffer_size}) must be >= backend.deep.batch_size "
+                             f"({self.batch_size})")
+
+    @classmethod
+    def from_dict(cls, d) -> "DeepConfig":
+        """Build from a mapping (``backend.deep``), rejecting unknown keys in one line."""
+        if isinstance(d, cls):
+            return d
+        if not isinstance(d, dict):
+            raise ValueError(f"backend.deep must be a mapping of deep-method settings, got {d!r}")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ValueError(f"unknown backend.deep option {unknown[0]!r}; allowed: {', '.join(sorted(fields))}")
+        return cls(**d)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,8 +134,10 @@ class MLPConfig:
     device: str = "cpu"
     num_threads: int = 0  # torch.set_num_threads when > 0
     deterministic: bool = True  # torch.use_deterministic_algorithms
+    deep: DeepConfig = dataclasses.field(default_factory=DeepConfig)  # iql, vdn, qmix (backend.deep.*)
 
     def __post_init__(self):
+        object.__setattr__(self, "deep", DeepConfig.from_dict(self.deep))
         def bad(name, allowed):
             raise ValueError(f"backend.{name} must be {allowed}, got {getattr(self, name)!r}")
 

@@ -1,0 +1,125 @@
+"""One trial of a deep method (iql, vdn, qmix): TorchRL's collector over ``B`` copies of the game,
+a replay buffer, the method's optimizer steps, and the episode records every method writes.
+
+Budget (docs/deep_baselines_methods.md, "Budget"): episodes are counted over all ``B`` copies and
+recorded in the order they finish (copies that finish on the same step in copy order). By
+episodes (``backend.deep.frames: null``), the trial stops once ``episodes`` episodes have finished;
+the copies' unfinished episodes are dropped. With a frame budget, it stops once ``frames`` joint
+steps (summed over the copies) are spent and at least ``episodes`` episodes have finished, and the
+records are the last ``episodes`` of them, so every trial has as many records as the runner expects.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import RandomSampler
+
+from deepcq.envs.game import Game
+from deepcq.envs.torchrl_env import GridTorchEnv
+from deepcq.methods import Method
+from deepcq.neural.config import MLPConfig
+from deepcq.neural.marl import A, build
+from deepcq.results import TrialResult
+
+#: the batch entries the losses read (observations are rebuilt from ``state_index`` by the networks)
+REPLAY_KEYS = [(A, "state_index"), (A, "terminated"), (A, "action"), "terminated",
+               ("next", A, "state_index"), ("next", A, "terminated"), ("next", A, "done"), ("next", A, "reward"),
+               ("next", "reward"), ("next", "done"), ("next", "terminated")]
+
+
+class EpisodeLog:
+    """Per-copy running totals of the episodes under way, and the records of those that finished."""
+
+    def __init__(self, copies: int, n_agents: int):
+        self.steps = torch.zeros(copies, dtype=torch.int64)
+        self.collisions = torch.zeros(copies, dtype=torch.int64)
+        self.returns = torch.zeros(copies, n_agents, dtype=torch.float64)
+        self.records: list[tuple] = []  # (steps, truncated, collisions, returns[n])
+
+    def add(self, batch) -> int:
+        """Fold a collector batch ``[B, T]`` in, step by step; returns how many episodes finished in it."""
+        before = len(self.records)
+        nxt = batch.get("next")
+        reward = nxt.get((A, "reward")).squeeze(-1).to(torch.float64)  # [B, T, n]
+        collided = nxt.get((A, "collisions")).sum(-1)  # [B, T]
+        done = nxt.get("done").squeeze(-1)
+        truncated = nxt.get("truncated").squeeze(-1)
+        for t in range(batch.shape[1]):
+            self.steps += 1
+            self.collisions += collided[:, t]
+            self.returns += reward[:, t]
+            for b in torch.nonzero(done[:, t]).flatten().tolist():
+                self.records.append((int(self.steps[b]), bool(truncated[b, t]), int(self.collisions[b]),
+                                     self.returns[b].tolist()))
+                self.steps[b] = 0
+                self.collisions[b] = 0
+                self.returns[b] = 0.0
+        return len(self.records) - before
+
+
+def trial_result(records: list[tuple], n_agents: int, tables: dict, wall_s: float) -> TrialResult:
+    """The records as every method's trial has them; no augmented pairs (the deep family has none)."""
+    e = len(records)
+    return TrialResult(
+        steps=np.array([r[0] for r in records], np.int64), truncated=np.array([r[1] for r in records], np.bool_),
+        collisions=np.array([r[2] for r in records], np.int64),
+        returns=np.array([r[3] for r in records], np.float64).reshape(e, n_agents),
+        augmented=np.zeros((e, n_agents), np.int64), tables=tables, wall_s=wall_s)
+
+
+def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, episodes: int,
+                   progress=None) -> TrialResult:
+    """One trial of ``method`` (family ``deep``) on ``game`` with the settings ``config.deep``.
+
+    Deterministic for a seed on the CPU: torch's generator (network initialisation, epsilon-greedy,
+    replay sampling) is seeded with it, and the env's copies are seeded from it."""
+    from deepcq.neural.learner import setup_torch
+
+    deep = config.deep
+    t0 = time.perf_counter()
+    threads = torch.get_num_threads()
+    # small networks: one thread is faster than several contending ones (docs/deep_baselines_methods.md)
+    torch.set_num_threads(config.num_threads or 1)
+    try:
+        device = setup_torch(config, seed)
+        env = GridTorchEnv(game, batch_size=deep.envs, device=device, seed=seed)
+        by_frames = deep.frames is not None
+        # epsilon anneals in frames, or (budget by episodes, no anneal length given) in finished episodes
+        anneal = deep.anneal or max(1, (deep.frames if by_frames else episodes) // 3)
+        in_frames = by_frames or deep.anneal is not None
+        parts = build(method.name, game.n_agents, game.n_states, env.full_action_spec[A, "action"], deep, anneal,
+                      device)
+        collector = Collector(env, parts.explore, frames_per_batch=deep.envs * deep.steps_per_batch, total_frames=-1,
+                              auto_register_policy_transforms=False)
+        replay = ReplayBuffer(storage=LazyTensorStorage(deep.buffer_size, device=device), sampler=RandomSampler(),
+                              batch_size=deep.batch_size)
+        log = EpisodeLog(deep.envs, game.n_agents)
+        frames = updates = reported = 0
+        try:
+            for batch in collector:
+                frames += batch.numel()
+                finished = log.add(batch)
+                replay.extend(batch.reshape(-1).select(*REPLAY_KEYS))
+                if len(replay) >= deep.batch_size:
+                    for _ in range(deep.updates_per_batch):
+                        parts.train_step(replay.sample(), deep.grad_clip)
+                        updates += 1
+                parts.greedy.step(batch.numel() if in_frames else finished)
+                if progress is not None and min(len(log.records), episodes) > reported:
+                    progress(min(len(log.records), episodes) - reported)
+                    reported = min(len(log.records), episodes)
+                if len(log.records) >= episodes and (not by_frames or frames >= deep.frames):
+                    break
+        finally:
+            collector.shutdown()
+        records = log.records[-episodes:] if by_frames else log.records[:episodes]
+        tables = {**parts.tables(), "frames": torch.tensor(frames), "updates": torch.tensor(updates),
+                  "epsilon": parts.greedy.eps.detach().cpu().clone()}
+        return trial_result(records, game.n_agents, tables, time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(threads)

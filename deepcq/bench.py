@@ -47,6 +47,7 @@ from deepcq.envs.game import THESIS_PURSUIT_IDS, Game, maze_game, pursuit_game
 from deepcq.envs.layout import BUILTIN_LAYOUTS
 from deepcq.methods import CQ_FAMILY, THESIS_METHODS, get_method
 from deepcq.params import Params, Prelearn
+from deepcq.pinning import pin_one_cpu
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular.learner import prelearn, run_baseline, run_cq
 
@@ -358,18 +359,6 @@ def target_check(records: list[dict]) -> tuple[bool, list[str]]:
     return ok, msgs
 
 
-def _pin_one_cpu(cpu: int | None) -> int | None:
-    """Restrict this process (and the plain-Python subprocess) to one CPU: ``cpu``, or the last allowed one."""
-    if not hasattr(os, "sched_setaffinity"):
-        return None
-    allowed = os.sched_getaffinity(0)
-    cpu = max(allowed) if cpu is None else cpu
-    if cpu not in allowed:
-        raise ValueError(f"--cpu {cpu} is not available; allowed: {sorted(allowed)}")
-    os.sched_setaffinity(0, {cpu})
-    return cpu
-
-
 def main(argv: list[str] | None = None) -> list[dict]:
     args = sys.argv[1:] if argv is None else list(argv)
     if args[:1] in (["scaling"], ["learning"]):  # the scaling study on generated mazes (deepcq/scaling.py)
@@ -419,7 +408,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
             raise ValueError(f"--mlp-trials must be a positive integer, got {opts.mlp_trials}")
         if opts.prelearn_episodes < 1:
             raise ValueError(f"--prelearn-episodes must be a positive integer, got {opts.prelearn_episodes}")
-        cpu = _pin_one_cpu(opts.cpu) if opts.pin else None
+        cpu = pin_one_cpu(opts.cpu) if opts.pin else None
     except ValueError as e:
         ap.error(str(e))
     records = []

@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.deepcq-installed
 
-.PHONY: setup test test-slow train bench reproduce report docs clean
+.PHONY: setup test test-slow train bench reproduce report extensions docs clean
 
 setup: $(STAMP)
 
@@ -33,6 +33,9 @@ reproduce: $(STAMP)
 
 report: $(STAMP)
 	$(BIN)/python -m deepcq.report
+
+extensions: $(STAMP)
+	$(BIN)/python -m deepcq.extensions partner $(ARGS)
 
 docs: $(STAMP)
 	$(BIN)/python -m deepcq.envs.docs

@@ -17,6 +17,7 @@ alpha: 0.1
 gamma: 1.0
 window: 20             # detector window W
 p_th: 0.01             # detector p-value threshold
+partner: random        # which matched pair an agent acts on: random (thesis), nearest, significant, experienced
 rewards:
   move: -1.0
   wall: -1.0

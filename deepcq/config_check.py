@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 
+from deepcq.params import PARTNERS
+
 
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
@@ -40,6 +42,7 @@ RULES = {
     "gamma": _unit(),
     "window": _int_at_least(2),
     "p_th": _unit(lo_open=True, hi_open=True),
+    "partner": ((lambda v: isinstance(v, str) and v in PARTNERS), f"one of {', '.join(PARTNERS)}"),
     "memory_limit": _int_at_least(1),
     "resume": _FLAG,
     "progress": _FLAG,

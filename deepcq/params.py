@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
+#: rules for the partner an agent acts on when several augmented pairs match (docs/behaviour.md 5 step 2);
+#: the position is the rule's code in the compiled loops (deepcq.tabular.kernels.RANDOM, ...)
+PARTNERS = ("random", "nearest", "significant", "experienced")
+
 
 @dataclasses.dataclass(frozen=True)
 class Prelearn:
@@ -26,11 +30,17 @@ class Params:
     gamma: float = 1.0
     window: int = 20
     p_th: float = 0.01
+    partner: str = "random"  # the thesis draws the matched pair uniformly
     prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)
 
     def __post_init__(self):
         check_params(self)
         check_params(self.prelearn, "prelearn.")
+
+    @property
+    def partner_code(self) -> int:
+        """The partner rule as the compiled loops take it."""
+        return PARTNERS.index(self.partner)
 
     def budget(self, family: str) -> int:
         """Episodes of the multi-agent phase: baselines 20,000, the CQ family 10,000 (thesis)."""
@@ -52,3 +62,5 @@ def check_params(p, prefix: str = "") -> None:
         raise ValueError(f"window must be an integer >= 2, got {p.window!r}")
     if hasattr(p, "p_th") and not 0.0 < p.p_th < 1.0:
         raise ValueError(f"p_th must be in (0, 1), got {p.p_th!r}")
+    if hasattr(p, "partner") and p.partner not in PARTNERS:
+        raise ValueError(f"partner must be one of {', '.join(PARTNERS)}, got {p.partner!r}")

@@ -37,6 +37,8 @@ RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
 NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
+#: Result keys added after runs were made: a run directory without one ran its default.
+RESULT_DEFAULTS = {"partner": "random"}
 
 
 ConfigError = rundir.ConfigError
@@ -94,7 +96,7 @@ def make_params(cfg: dict) -> Params:
     pre = cfg.get("prelearn", {})
     return Params(
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
-        window=cfg["window"], p_th=cfg["p_th"],
+        window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
         prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial") if k in pre}),
     )
 
@@ -235,7 +237,8 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
         return
-    old = yaml.safe_load(config_path.read_text())
+    old = {**RESULT_DEFAULTS, **yaml.safe_load(config_path.read_text())}
+    cfg = {**RESULT_DEFAULTS, **cfg}
     if _config_for_compare(old) != _config_for_compare(cfg):
         diff = sorted(k for k in set(old) | set(cfg) if k not in NON_RESULT_KEYS and old.get(k) != cfg.get(k))
         raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")

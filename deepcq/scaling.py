@@ -191,8 +191,8 @@ def _bench_cq_once(game: Game, method: str, params: Params, pre: Prelearned, opt
                    seconds=seconds, table_bytes=nbytes(st), tracemalloc_peak_bytes=peak,
                    augmented_pairs=int(st.aug_used[0]), w2_rows=int(st.w2_used[0]),
                    dense_bytes=nbytes(st.q, st.er, st.er_n, st.w1_buf, st.w1_n, st.aug_state_n),
-                   sparse_bytes=nbytes(st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.w2_keys, st.w2_rows,
-                                       st.w2_buf, st.w2_n),
+                   sparse_bytes=nbytes(st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_n, st.w2_keys,
+                                       st.w2_rows, st.w2_buf, st.w2_n),
                    sparse_rows=int(st.aug_q.shape[0] + st.w2_buf.shape[0]))
 
 

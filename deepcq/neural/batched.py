@@ -32,8 +32,8 @@ from deepcq.tabular import sparse
 
 #: arrays with one row per trial, and with one row per network, that a batch shrinks when trials finish
 PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
-             "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng", "status",
-             "q", "trial_ids")
+             "aug_n", "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng",
+             "status", "q", "trial_ids")
 PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
                "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
 PAIR_ROWS = 1024
@@ -111,6 +111,7 @@ class BatchedCQ:
         self.aug_meta = np.zeros((B, PAIR_ROWS, 5), np.int64)
         self.aug_used = np.zeros((B, 1), np.int64)
         self.aug_state_n = np.zeros((B, n, S), np.int64)
+        self.aug_n = np.zeros((B, PAIR_ROWS), np.int64)  # transitions per pair (partner=experienced)
         self.w2_keys, self.w2_rows = np.tile(keys, (B, 1)), np.tile(rows, (B, 1))
         self.w2_buf = np.zeros((B, PAIR_ROWS, W))
         self.w2_n = np.zeros((B, PAIR_ROWS), np.int64)
@@ -216,6 +217,7 @@ class BatchedCQ:
         self.cap = cap = 2 * old
         self.aug_q = np.concatenate([self.aug_q, np.zeros_like(self.aug_q)], axis=1)
         self.aug_meta = np.concatenate([self.aug_meta, np.zeros_like(self.aug_meta)], axis=1)
+        self.aug_n = np.concatenate([self.aug_n, np.zeros_like(self.aug_n)], axis=1)
         while 2 * cap > self.aug_keys.shape[1]:
             grown = [sparse.grown(self.aug_keys[b], self.aug_rows[b]) for b in range(B)]
             self.aug_keys = np.stack([g[0] for g in grown])
@@ -288,9 +290,9 @@ class BatchedCQ:
             kernels.cq_segments(
                 g.nbr, g.cell_rc, g.height, g.width, starts, g.goals, g.target, g.random_placement, g.rewards,
                 g.max_steps, m.greedy, m.pessimistic, m.break_deadlock, m.update_unaugmented,
-                self.params.epsilon, self.t_crit, episodes, cfg.train_every,
+                self.params.epsilon, self.t_crit, episodes, cfg.train_every, self.params.partner_code,
                 self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
-                self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n,
+                self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n, self.aug_n,
                 self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,
                 self.ep, self.pos, self.active, self.prev_s, self.ret, self.rng, self.status,
                 self.qn.act_code, self.onehot, self.own_np, self.other_np, self.h_q, self.qn.numba_sizes,

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from deepcq import numba_cache
-from deepcq.detector import push, significant
+from deepcq.detector import push, significant, t_statistic
 from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
@@ -35,6 +35,8 @@ EP_INDEX, EP_T, EP_RUNNING, EP_TARGET, EP_COLLISIONS, EP_HAS_PREV = range(6)
 EP_SIZE = 6
 # how an augmented pair came about (for the thesis's Fig. 4.7)
 BY_COLLISION, BY_WAITING, BY_DEADLOCK = 1, 2, 3
+# which matched pair an agent acts on (``partner``, docs/behaviour.md 5 step 2): codes of deepcq.params.PARTNERS
+RANDOM, NEAREST, SIGNIFICANT, EXPERIENCED = range(4)
 
 
 @njit(cache=True)
@@ -233,9 +235,69 @@ def find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match
 
 
 @njit(cache=True, inline="always")
-def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng):
+def partner_score(partner, k, m, s, pos, cell_rc, er, match_agent, match_row, aug_n, w2_keys, w2_rows, w2_buf, w2_n):
+    """How strongly rule ``partner`` prefers agent ``k``'s match ``m`` (docs/behaviour.md 5 step 2):
+    ``(primary, tie-break)``, higher first.  NEAREST: minus the Manhattan distance to the matched agent;
+    EXPERIENCED: the pair's updates so far; SIGNIFICANT: the largest ``|t|`` over the actions of the
+    pair's full stage-2 windows, then the largest ``|mean - ER|`` (a constant window has ``|t| = inf``),
+    ``(-1, -1)`` for a pair with none (opened by BD or by hand)."""
+    l = match_agent[k, m]
+    if partner == NEAREST:
+        a, b = pos[k], pos[l]
+        return -float(abs(cell_rc[a, 0] - cell_rc[b, 0]) + abs(cell_rc[a, 1] - cell_rc[b, 1])), 0.0
+    if partner == EXPERIENCED:
+        return float(aug_n[match_row[k, m]]), 0.0
+    n_states, n_actions = er.shape[1], er.shape[2]
+    best_t, best_effect = -1.0, -1.0
+    for a in range(n_actions):
+        row2 = sparse.lookup(w2_keys, w2_rows, ((k * n_states + s[k]) * n_actions + a) * n_states + s[l])
+        if row2 < 0 or w2_n[row2] < w2_buf.shape[1]:
+            continue
+        t = t_statistic(w2_buf[row2], er[k, s[k], a])
+        t = 0.0 if np.isnan(t) else abs(t)
+        mean = 0.0
+        for i in range(w2_buf.shape[1]):
+            mean += w2_buf[row2, i]
+        effect = abs(mean / w2_buf.shape[1] - er[k, s[k], a])
+        if t > best_t:
+            best_t = t
+        if effect > best_effect:
+            best_effect = effect
+    return best_t, best_effect
+
+
+@njit(cache=True, inline="always")
+def pick_partner(partner, k, s, pos, cell_rc, er, n_match, match_agent, match_row, aug_n, w2_keys, w2_rows, w2_buf,
+                 w2_n, rng):
+    """Which of agent ``k``'s matches it acts on.  Every rule makes the thesis's draw (Algorithm 4.1
+    line 9: one uniform draw, even for a single match), so a run differs from the thesis's only where
+    a rule overrides it: RANDOM keeps the drawn match; the others take the best by
+    :func:`partner_score`, the drawn one if it is among the best, else the next best after it
+    (cyclically), so that when all tie the choice is the thesis's."""
+    drawn = rand_int(n_match[k], rng)
+    if partner == RANDOM or n_match[k] == 1:
+        return drawn
+    best0, best1 = -np.inf, -np.inf
+    for m in range(n_match[k]):
+        p0, p1 = partner_score(partner, k, m, s, pos, cell_rc, er, match_agent, match_row, aug_n, w2_keys, w2_rows,
+                               w2_buf, w2_n)
+        if p0 > best0 or (p0 == best0 and p1 > best1):
+            best0, best1 = p0, p1
+    for j in range(n_match[k]):
+        m = (drawn + j) % n_match[k]
+        p0, p1 = partner_score(partner, k, m, s, pos, cell_rc, er, match_agent, match_row, aug_n, w2_keys, w2_rows,
+                               w2_buf, w2_n)
+        if p0 == best0 and p1 == best1:
+            return m
+    return drawn
+
+
+@njit(cache=True, inline="always")
+def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
+                partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n):
     """docs/behaviour.md 5 step 2 for agent ``k`` once its matches are known: epsilon-greedy (or greedy with
-    G) on ``Q_k`` without a match, epsilon-greedy on one matched pair's ``Q_aug`` otherwise."""
+    G) on ``Q_k`` without a match, epsilon-greedy on one matched pair's ``Q_aug`` otherwise (which one:
+    rule ``partner``, :func:`pick_partner`).  Every matched pair counts one more update (step 6)."""
     n_actions = q.shape[2]
     was_greedy[k] = False
     if n_match[k] == 0:
@@ -244,18 +306,25 @@ def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match
             was_greedy[k] = True
         else:
             actions[k] = rand_int(n_actions, rng)
-    elif uniform(rng) < epsilon:
+        return
+    if uniform(rng) < epsilon:
         actions[k] = rand_int(n_actions, rng)
     else:
-        actions[k] = greedy(aug_q[match_row[k, rand_int(n_match[k], rng)]])
+        m = pick_partner(partner, k, s, pos, cell_rc, er, n_match, match_agent, match_row, aug_n, w2_keys, w2_rows,
+                         w2_buf, w2_n, rng)
+        actions[k] = greedy(aug_q[match_row[k, m]])
+    for m in range(n_match[k]):
+        aug_n[match_row[k, m]] += 1
 
 
 @njit(cache=True, inline="always")
 def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                  n_match, match_agent, match_row, rng):
+                  n_match, match_agent, match_row, rng, partner, pos, cell_rc, er, aug_n, w2_keys, w2_rows, w2_buf,
+                  w2_n):
     """docs/behaviour.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
     find_matches(k, s, aug_keys, aug_rows, aug_state_n, q.shape[1], n_match, match_agent, match_row)
-    pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng)
+    pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
+                partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n)
 
 
 @njit(cache=True, inline="always")
@@ -367,11 +436,11 @@ def cq_run(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
     # method switches and parameters
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
-    epsilon, alpha, gamma, t_crit, end_episode,
+    epsilon, alpha, gamma, t_crit, end_episode, partner,
     # learner state: Q_k, expected rewards, stage-1 windows
     q, er, er_n, w1_buf, w1_n,
-    # augmented pairs (sparse): key map, Q rows, metadata, used rows, per-state counts
-    aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+    # augmented pairs (sparse): key map, Q rows, metadata, used rows, per-state counts, updates per row
+    aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
     # stage-2 windows (sparse)
     w2_keys, w2_rows, w2_buf, w2_n, w2_used,
     # episode state (kept across calls)
@@ -379,11 +448,12 @@ def cq_run(
     # per-episode outputs
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
 ):
-    """The CQ family's multi-agent phase (docs/behaviour.md 5), until ``end_episode`` or a table is full."""
+    """The CQ family's multi-agent phase (docs/behaviour.md 5), until ``end_episode`` or a table is full;
+    ``partner`` is the code of the rule choosing among several matched pairs (RANDOM: the thesis)."""
     return _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+        partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]), no_stream(),
     )
@@ -393,7 +463,7 @@ def cq_run(
 def _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+        partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, rng,
 ):
@@ -411,7 +481,8 @@ def _cq_loop(
             if not playing(k, active, acted, n_match, actions):
                 continue
             choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                          n_match, match_agent, match_row, rng)
+                          n_match, match_agent, match_row, rng, partner, pos, cell_rc, er, aug_n, w2_keys, w2_rows,
+                          w2_buf, w2_n)
         done = take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward,
                          collided, scratch_i, scratch_b, ep, s_new)
         # 3-6: detection and learning, per agent

@@ -70,6 +70,7 @@ class CQState:
         self.aug_meta = np.zeros((capacity, 5), dtype=np.int64)  # agent, s_k, s_l, cause, episode
         self.aug_used = np.zeros(1, dtype=np.int64)
         self.aug_state_n = np.zeros((n, S), dtype=np.int64)
+        self.aug_n = np.zeros(capacity, dtype=np.int64)  # updates per pair (partner=experienced); not a record
         self.w2_keys, self.w2_rows = sparse.new_map(2 * capacity)
         self.w2_buf = np.zeros((capacity, window))
         self.w2_n = np.zeros(capacity, dtype=np.int64)
@@ -85,6 +86,7 @@ class CQState:
         if status == kernels.NEED_AUG_ROWS:
             self.aug_q = sparse.grow_rows(self.aug_q)
             self.aug_meta = sparse.grow_rows(self.aug_meta)
+            self.aug_n = sparse.grow_rows(self.aug_n)
             while 2 * self.aug_q.shape[0] > self.aug_keys.shape[0]:
                 self.aug_keys, self.aug_rows = sparse.grown(self.aug_keys, self.aug_rows)
         else:
@@ -151,9 +153,9 @@ class CQLearner:
                     game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals, game.target,
                     game.random_placement, game.rewards, game.max_steps,
                     method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
-                    params.epsilon, params.alpha, params.gamma, self.t_crit, end,
+                    params.epsilon, params.alpha, params.gamma, self.t_crit, end, params.partner_code,
                     st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
-                    st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n,
+                    st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
                     st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,
                     st.ep, st.pos, st.active, st.prev_s, st.ret, *out,
                 )

@@ -26,7 +26,7 @@ import numpy as np
 from deepcq import io as dio
 from deepcq import prelearning, rundir
 from deepcq.backends import Backend, Starts, get_backend
-from deepcq.config_check import check_values
+from deepcq.config_check import check_values, flatten
 from deepcq.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
@@ -39,6 +39,10 @@ NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_t
 LAST = 100  # episodes that make up the thesis's final statistics
 #: Result keys added after runs were made: a run directory without one ran its default.
 RESULT_DEFAULTS = {"partner": "random"}
+#: Backend keys added after runs were made, with what a run directory without one ran: the torch
+#: prelearning engine (the only one before the key), and the deep family's settings, which do not
+#: change a run of the methods there were before them (None: take the resumed run's value)
+BACKEND_ADDED = {"prelearn_engine": "torch", "deep": None}
 
 
 ConfigError = rundir.ConfigError
@@ -239,8 +243,13 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
         return
     old = {**RESULT_DEFAULTS, **yaml.safe_load(config_path.read_text())}
     cfg = {**RESULT_DEFAULTS, **cfg}
-    if _config_for_compare(old) != _config_for_compare(cfg):
-        diff = sorted(k for k in set(old) | set(cfg) if k not in NON_RESULT_KEYS and old.get(k) != cfg.get(k))
+    old_backend, backend = old.get("backend"), cfg.get("backend")
+    if isinstance(old_backend, dict) and isinstance(backend, dict) and old_backend.get("name") == backend.get("name"):
+        old["backend"] = {**{k: backend[k] if then is None else then for k, then in BACKEND_ADDED.items()
+                             if k in backend and k not in old_backend}, **old_backend}
+    old, cfg = flatten(_config_for_compare(old)), flatten(_config_for_compare(cfg))
+    if old != cfg:
+        diff = sorted(k for k in set(old) | set(cfg) if old.get(k) != cfg.get(k))
         raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")
     rundir.check_game_stamp(run_dir, game)
 

@@ -288,3 +288,26 @@ def test_runs_killed_at_random_points_resume_to_the_uninterrupted_records(tmp_pa
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert (d / "episodes.csv").read_bytes() == (full / "episodes.csv").read_bytes()
     assert json.loads((d / "summary.json").read_text())["complete"]
+
+
+def test_resume_reads_a_run_made_before_later_keys_with_what_it_ran(tmp_path):
+    """A run directory whose config predates ``partner``, ``backend.prelearn_engine`` and ``backend.deep``
+    resumes when asked for what it ran (the torch engine), and the refusal otherwise names the key."""
+    import yaml
+
+    cfg = config("method=gpcq", "backend=mlp", "env=tunnel_to_goal", "experiment=quick", "trials=2", "episodes=3",
+                 "prelearn.episodes=20", "max_steps=60", "backend.prelearn_engine=torch", f"cache_dir={tmp_path / 'c'}",
+                 "progress=false")
+    run_dir = tmp_path / "run"
+    runmod.run(dict(cfg, trials=1), run_dir, log=lambda *_: None)
+    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+    for key in ("prelearn_engine", "deep"):
+        saved["backend"].pop(key)
+    saved.pop("partner")
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(saved))
+    resumed = runmod.run(dict(cfg, resume=True), run_dir, log=lambda *_: None)
+    assert resumed["complete"] and resumed["trials_done"] == 2
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(saved))
+    compiled = dict(cfg, resume=True, backend=dict(cfg["backend"], prelearn_engine="compiled"))
+    with pytest.raises(runmod.ConfigError, match=r"different settings \(backend\.prelearn_engine\)$"):
+        runmod.run(compiled, run_dir, log=lambda *_: None)

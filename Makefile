@@ -36,6 +36,7 @@ report: $(STAMP)
 
 extensions: $(STAMP)
 	$(BIN)/python -m deepcq.extensions partner $(ARGS)
+	$(BIN)/python -m deepcq.extensions stop $(ARGS)
 
 docs: $(STAMP)
 	$(BIN)/python -m deepcq.envs.docs

@@ -29,6 +29,9 @@ prelearn:
   alpha: 0.1
   gamma: 1.0
   per_trial: false     # the thesis prelearns once per game and shares it over trials
+  stop: fixed          # fixed: all episodes (thesis); auto: stop once converged, episodes the cap (docs/behaviour.md 4)
+  check_every: 100     # auto: episodes between convergence checks
+  stable_checks: 5     # auto: checks over which every greedy policy must stay unchanged
 memory_limit: 4294967296  # bytes; JSQ/JSAQ refuse larger tables before allocating
 resume: false          # continue a run in the same directory, keeping finished trials
 progress: true         # progress bar

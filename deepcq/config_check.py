@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from deepcq.params import PARTNERS
+from deepcq.params import PARTNERS, PRELEARN_STOPS
 
 
 def _is_int(v) -> bool:
@@ -54,6 +54,9 @@ RULES = {
     "prelearn.alpha": _unit(),
     "prelearn.gamma": _unit(),
     "prelearn.per_trial": _FLAG,
+    "prelearn.stop": ((lambda v: isinstance(v, str) and v in PRELEARN_STOPS), f"one of {', '.join(PRELEARN_STOPS)}"),
+    "prelearn.check_every": _int_at_least(1),
+    "prelearn.stable_checks": _int_at_least(1),
     "rewards.move": _NUMBER,
     "rewards.wall": _NUMBER,
     "rewards.collision": _NUMBER,

@@ -5,7 +5,8 @@ section of ``docs/extensions.md``.
                                 [games=a,b] [methods=a,b] [any train.py override, e.g. episodes=2000]
 
 Studies (:data:`STUDIES`): ``partner`` (which matched pair an agent acts on when several match,
-docs/behaviour.md 5 step 2; the thesis's future work 3).  A study is a function from the parsed
+docs/behaviour.md 5 step 2; the thesis's future work 3); ``stop`` (prelearning that decides its own
+length, ``prelearn.stop=auto``, docs/behaviour.md 4; future work 2).  A study is a function from the parsed
 arguments to its section; its cells are normal run directories (``out/STUDY/<game>/<method>-<setting>-seed0``)
 made by :func:`deepcq.run.run` from the configuration :func:`deepcq.reproduce.cell_config` builds
 (``experiment=thesis``, the pursuit cap :data:`deepcq.reproduce.PURSUIT_MAX_STEPS`, the shared
@@ -272,6 +273,134 @@ def _partner_evidence(compared: dict, rules: list[str], cells_per_rule: int) -> 
     return lines
 
 
+# -- study: prelearning that stops itself --------------------------------------------------------
+
+STOP_GAMES = tuple(Game(g, g) for g in ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3", *(
+    f"pursuit{i}" for i in range(1, 8)))) + (generated(32, 4, 20), generated(64, 4, 20), generated(128, 4, 10))
+STOP_METHODS = ("gpcq", "gpcqwu")
+
+
+def _prelearned(game: Game, setting: list[str], extra: list[str]):
+    """The game's prelearned tables under ``setting`` (read from the shared cache the cells filled) and
+    the single-agent games they were learned on."""
+    from deepcq.prelearning import cached_prelearn
+    from deepcq.reproduce import ROOT as REPO, cell_config
+    from deepcq.run import check_config
+
+    cfg = cell_config(STOP_METHODS[0], game.base, 1, [*game.env, *setting, *extra])
+    g, _, params = check_config(cfg)
+    runs = [g.single_agent(0)] if g.kind == "pursuit" else [g.single_agent(k) for k in range(g.n_agents)]
+    return cached_prelearn(g, params.prelearn, cfg["seed"], REPO / ".cache" / "prelearn"), runs
+
+
+def _greedy_differences(auto, fixed, runs) -> tuple[int, int]:
+    """Greedy actions of ``auto``'s ``Q_k`` that differ from ``fixed``'s, summed over runs: on the states
+    the stopping rule watches, and elsewhere (visited states only)."""
+    from deepcq.tabular.convergence import Monitor
+
+    watched = other = 0
+    for k, single in enumerate(runs):
+        pa, pf = np.argmax(auto.q[k], axis=1), np.argmax(fixed.q[k], axis=1)
+        states = Monitor(single, 20, 1).relevant(pa, auto.er_n[k])
+        mask = np.zeros(len(pa), dtype=bool)
+        if states is not None:
+            mask[states] = True
+        differ = (pa != pf) & (fixed.er_n[k].sum(axis=1) > 0)
+        watched += int((differ & mask).sum())
+        other += int((differ & ~mask).sum())
+    return watched, other
+
+
+#: what the table shows, in words (checked against the 2026-12-15 run; the counts above are computed)
+STOP_VERDICT = (
+    "Where `auto` saves: on the five thesis mazes it stops after 600-1,500 episodes per agent (88-94 % fewer), "
+    "with the same greedy actions as 10,000 episodes on every watched state; gpcq's final steps are "
+    "indistinguishable from `fixed`'s there (on four of the five the same trial for trial), and so are gpcqwu's "
+    "on four of them. Where it hurts: gpcqwu on CMU, 33 -> 39 steps in every trial (p = 0: both cells are "
+    "constant). There `auto`'s greedy actions differ from `fixed`'s only off the watched states (16 cells, all "
+    "in the rows above the corridor the two agents' routes share in opposite directions), so the change comes "
+    "from states the rule does not watch, presumably those gpcqwu's agents enter when they make way for each "
+    "other (not traced): for gpcqwu the rule watches too few states. On the generated mazes the saving shrinks with size (72 % at 32 x 32, 37 % at "
+    "64 x 64, 6 % at 128 x 128, where three of the four agents run to the cap), and the 32 x 32 and 64 x 64 cells "
+    "finish fewer episodes with `auto` (gpcqwu 0.093 -> 0.007 and gpcq 0.912 -> 0.835 finished; not significant "
+    "at 20 trials, so a warning, not a finding). Where it does not help: pursuit. Its local state is the offset to "
+    "the target, one state for many placements, so `Q_k`'s greedy actions keep flipping (20-40 of pursuit 1's 169 "
+    "offsets between checks at 10,000 episodes) and never hold over five checks; `auto` runs to the cap and its "
+    "results are `fixed`'s. Open: a rule for aliased states (e.g. a tolerance on value gaps), and watching the "
+    "cells a method's own detours use (gpcqwu), which would cost part of the saving.")
+
+
+def stop_study(args: dict) -> str:
+    """``prelearn.stop=auto`` against the thesis's fixed 10,000 episodes; returns the section."""
+    settings = {"fixed": ["prelearn.stop=fixed"], "auto": ["prelearn.stop=auto"]}
+    cells = run_cells(args, "stop", settings)
+    stats = {(m, g.label, s): cell_stats(cell_dir(args["out"], "stop", g.label, m, s)) for m, g, s in cells}
+    games = [g for g in args["all_games"] if g.label in args["games"]]
+    n_tests = len(games) * len(args["methods"])
+    runs = invocations(args, "stop")
+    produced = "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
+                         f"{r['finished']})" for r in runs) or "no logged invocation (every cell was found finished)"
+    reduced = [g for g in games if g.max_trials is not None and g.max_trials < args["trials"]]
+    lines = [
+        "## Prelearning that stops itself (thesis future work 2)", "",
+        "**Question.** The thesis prelearns every agent for a hand-set 10,000 episodes. Can prelearning decide its "
+        "own length? `prelearn.stop=auto` (docs/behaviour.md 4, deepcq/tabular/convergence.py) checks every "
+        "`prelearn.check_every` = 100 episodes and stops an agent's prelearning once (a) the greedy actions of its "
+        "`Q_k` on the states the multi-agent phase relies on (its greedy route from its start, every cell one move "
+        "or bump off that route, and the greedy routes back from there; pursuit: every visited offset) have not "
+        "changed over `prelearn.stable_checks` = 5 checks and all lead to the goal, and (b) each of those greedy "
+        "state-actions has a full window of W = 20 rewards behind its `ER_k`; `prelearn.episodes` = 10,000 is the "
+        "cap. At the cap `auto`'s tables are `fixed`'s exactly (same random stream), so on a game where `auto` ran "
+        "to the cap its rows are `fixed`'s. Why that rule: the G-variants act greedily on `Q_k` wherever no pair "
+        "matches, and an agent leaves its greedy route by one exploring move or one bump at a time; the detector "
+        "compares what it sees with `ER_k` of the actions taken. Requiring a greedy route to the goal from every "
+        "cell would never stop on ISR: the thesis's own 10,000 episodes leave cells off the routes without one.", "",
+        f"Produced by (wall time, date): {produced}.", "",
+        "Protocol: reproduce's cells (`experiment=thesis`, prelearning shared by the trials, 10,000 episodes, trial i "
+        "seeded i; tabular backend)" + (f" with the overrides `{' '.join(args['extra'])}`" if args["extra"] else "")
+        + f"; pursuit episodes capped at {PURSUIT_MAX_STEPS:,} steps, the generated mazes (maze seed 0, goal mode "
+        f"swap) at {GENERATED_MAX_STEPS:,}. Trials per cell: "
+        + ", ".join(f"{g.label} {g.trials(args['trials'])}" for g in games)
+        + (f" ({', '.join(g.label for g in reduced)}: the slowest cells, so fewer trials and weaker tests)"
+           if reduced else "")
+        + ". Prelearning episodes: per agent (pursuit: the one shared run), `auto`'s, against 10,000 each for "
+        "`fixed`. Ratio: mean final steps of `auto` / of `fixed` with a 95 % bootstrap interval; p: Welch's t-test "
+        f"of the trials' final means; **bold**: p < {ALPHA} / {n_tests} (Bonferroni over this section).", "",
+        "Greedy actions unlike fixed's: cells (offsets) of all agents where `auto`'s `Q_k` and `fixed`'s pick "
+        "different greedy actions, on the states the rule watches / elsewhere among visited states.", "",
+        "| game | prelearning episodes (auto) | saved | greedy actions unlike fixed's | method | steps fixed | steps auto | ratio | p | "
+        "finished share fixed / auto | trials |",
+        "|---|---|---|---|---|---|---|---|---|---|---|"]
+    saved_by, compared = {}, {}
+    for g in games:
+        (auto, runs), (fixed, _) = _prelearned(g, settings["auto"], args["extra"]), _prelearned(g, settings["fixed"],
+                                                                                               args["extra"])
+        used, cap = auto.episodes_run, fixed.steps.shape[1]
+        saved_by[g.label] = 1 - used.sum() / (cap * len(used))
+        watched, other = _greedy_differences(auto, fixed, runs)
+        for m in args["methods"]:
+            f, a = stats[(m, g.label, "fixed")], stats[(m, g.label, "auto")]
+            c = compared[(m, g.label)] = _against_random(f, a, ALPHA / max(n_tests, 1))
+            p_txt = f"**{_fmt_p(c['p'])}**" if c["verdict"] in ("fewer", "more") else _fmt_p(c["p"])
+            lines.append(f"| {g.label} | {', '.join(f'{u:,}' for u in used)} | {saved_by[g.label]:.0%} | {watched} / {other} | {m} | "
+                         f"{_num(f['steps_mean'])} ± {_num(f['steps_std'])} | {_num(a['steps_mean'])} ± "
+                         f"{_num(a['steps_std'])} | {c['ratio']:.2f} ({c['lo']:.2f}-{c['hi']:.2f}) | {p_txt} | "
+                         f"{f['finished_share']:.3f} / {a['finished_share']:.3f} | {a['trials_done']} |")
+    by = {v: [f"{m} {g} ({c['ratio']:.2f}x)" for (m, g), c in compared.items() if c["verdict"] == v]
+          for v in ("fewer", "more", "same", "identical")}
+    early = [g for g, s in saved_by.items() if s > 0]
+    lines += ["", "**Evidence** (counted from the table, at the bold level).", "",
+              f"- `auto` stopped early on {len(early)} of {len(games)} games ("
+              + ", ".join(f"{g} {saved_by[g]:.0%} saved" for g in early) + "); it ran to the cap on "
+              + (", ".join(g for g in saved_by if g not in early) or "none") + ".",
+              f"- Final steps: fewer with `auto` in {len(by['fewer'])} of {n_tests} cells"
+              + (f" ({'; '.join(by['fewer'])})" if by["fewer"] else "")
+              + f"; more in {len(by['more'])}" + (f" ({'; '.join(by['more'])})" if by["more"] else "")
+              + f"; no difference at that level in {len(by['same'])}; the same final steps and pairs trial for trial in "
+              f"{len(by['identical'])}.", "", STOP_VERDICT]
+    return "\n".join(lines)
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
     """A study: the function that runs it and returns its section, its games and methods, and the run
@@ -283,7 +412,8 @@ class Study:
     varies: str
 
 
-STUDIES = {"partner": Study(partner_study, PARTNER_GAMES, PARTNER_METHODS, "partner")}
+STUDIES = {"partner": Study(partner_study, PARTNER_GAMES, PARTNER_METHODS, "partner"),
+           "stop": Study(stop_study, STOP_GAMES, STOP_METHODS, "prelearn.stop")}
 
 
 # -- command line --------------------------------------------------------------------------------

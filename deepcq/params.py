@@ -7,6 +7,11 @@ import dataclasses
 #: rules for the partner an agent acts on when several augmented pairs match (docs/behaviour.md 5 step 2);
 #: the position is the rule's code in the compiled loops (deepcq.tabular.kernels.RANDOM, ...)
 PARTNERS = ("random", "nearest", "significant", "experienced")
+#: how prelearning decides its length: the thesis's fixed ``episodes``, or ``auto`` (stop once the tables
+#: CQ uses have converged, :mod:`deepcq.tabular.convergence`; ``episodes`` is then the cap)
+PRELEARN_STOPS = ("fixed", "auto")
+#: fields of :class:`Prelearn` that only ``stop=auto`` reads (left out of the cache key under ``fixed``)
+AUTO_FIELDS = ("stop", "check_every", "stable_checks")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -18,6 +23,9 @@ class Prelearn:
     alpha: float = 0.1
     gamma: float = 1.0
     per_trial: bool = False  # the thesis prelearns once per game and shares it over trials
+    stop: str = "fixed"  # the thesis runs all ``episodes``; ``auto`` stops once converged, ``episodes`` the cap
+    check_every: int = 100  # auto: episodes between convergence checks
+    stable_checks: int = 5  # auto: checks the greedy policy must stay unchanged over
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,3 +72,10 @@ def check_params(p, prefix: str = "") -> None:
         raise ValueError(f"p_th must be in (0, 1), got {p.p_th!r}")
     if hasattr(p, "partner") and p.partner not in PARTNERS:
         raise ValueError(f"partner must be one of {', '.join(PARTNERS)}, got {p.partner!r}")
+    if hasattr(p, "stop"):
+        if p.stop not in PRELEARN_STOPS:
+            raise ValueError(f"{prefix}stop must be one of {', '.join(PRELEARN_STOPS)}, got {p.stop!r}")
+        for name in ("check_every", "stable_checks"):
+            value = getattr(p, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{prefix}{name} must be a positive integer, got {value!r}")

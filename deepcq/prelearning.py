@@ -19,17 +19,22 @@ import numpy as np
 from deepcq import io as dio
 from deepcq import rundir
 from deepcq.envs.game import Game
-from deepcq.params import Prelearn
+from deepcq.params import AUTO_FIELDS, Prelearn
 from deepcq.results import DAMAGED, Prelearned
 from deepcq.tabular.learner import prelearn
 
 
 def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
-    """The prelearning cache's key: the game, the prelearning parameters and the seed."""
+    """The prelearning cache's key: the game, the prelearning parameters and the seed.  Under
+    ``stop=fixed`` the auto-only fields are left out, so the key (and every cache) is what it was
+    before they existed."""
+    fields = dataclasses.asdict(pre)
+    if pre.stop == "fixed":
+        fields = {k: v for k, v in fields.items() if k not in AUTO_FIELDS}
     h = hashlib.sha256()
     rundir.hash_game(h, game)
     h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,
-                         dataclasses.asdict(pre), seed]).encode())
+                         fields, seed]).encode())
     return h.hexdigest()[:20]
 
 

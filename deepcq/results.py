@@ -23,7 +23,12 @@ class Prelearned:
     q: np.ndarray  # [n_agents, n_states, 4]
     er: np.ndarray  # [n_agents, n_states, 4]
     er_n: np.ndarray  # [n_agents, n_states, 4] number of rewards averaged (0: never seen)
-    steps: np.ndarray  # [n_runs, episodes] steps per prelearning episode
+    steps: np.ndarray  # [n_runs, episodes] steps per prelearning episode (0: past a run that stopped itself)
+
+    @property
+    def episodes_run(self) -> np.ndarray:
+        """``[n_runs]`` episodes each run took (every episode takes a step, so the 0 padding is not one)."""
+        return (self.steps > 0).sum(axis=1)
 
 
 @dataclasses.dataclass

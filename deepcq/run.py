@@ -30,7 +30,7 @@ from deepcq.config_check import check_values, flatten
 from deepcq.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
-from deepcq.params import Params, Prelearn
+from deepcq.params import AUTO_FIELDS, Params, Prelearn
 from deepcq.results import DAMAGED, TrialResult
 
 RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
@@ -43,6 +43,8 @@ RESULT_DEFAULTS = {"partner": "random"}
 #: prelearning engine (the only one before the key), and the deep family's settings, which do not
 #: change a run of the methods there were before them (None: take the resumed run's value)
 BACKEND_ADDED = {"prelearn_engine": "torch", "deep": None}
+#: Prelearning keys added after runs were made: a run directory without them prelearned a fixed length
+PRELEARN_ADDED = {"stop": "fixed", "check_every": 100, "stable_checks": 5}
 
 
 ConfigError = rundir.ConfigError
@@ -101,7 +103,8 @@ def make_params(cfg: dict) -> Params:
     return Params(
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
         window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
-        prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial") if k in pre}),
+        prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", *AUTO_FIELDS)
+                             if k in pre}),
     )
 
 
@@ -243,6 +246,9 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
         return
     old = {**RESULT_DEFAULTS, **yaml.safe_load(config_path.read_text())}
     cfg = {**RESULT_DEFAULTS, **cfg}
+    for c in (old, cfg):
+        if isinstance(c.get("prelearn"), dict):
+            c["prelearn"] = {**PRELEARN_ADDED, **c["prelearn"]}
     old_backend, backend = old.get("backend"), cfg.get("backend")
     if isinstance(old_backend, dict) and isinstance(backend, dict) and old_backend.get("name") == backend.get("name"):
         old["backend"] = {**{k: backend[k] if then is None else then for k, then in BACKEND_ADDED.items()

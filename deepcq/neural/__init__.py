@@ -56,6 +56,11 @@ def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
         nets, _ = fit_q_nets(game, pre.q, config, config.fit_steps, device)
         return PrelearnedNets(nets, np.asarray(pre.steps), model_transitions(game, pre.er, pre.er_n))
     episodes = params.prelearn.episodes if config.prelearn_episodes is None else config.prelearn_episodes
+    if params.prelearn.stop == "auto" and config.prelearn_episodes is None:
+        # DQN has no table to test, so it runs as long as the tabular prelearning of the seed took
+        # (its longest agent), capped by prelearn.episodes as that was
+        pre = prelearn(game, params.prelearn, seed) if pre is None else pre
+        episodes = int(pre.episodes_run.max())
     if config.prelearn_engine == "compiled":
         from deepcq.neural.compiled_dqn import prelearn_compiled
 

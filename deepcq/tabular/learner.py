@@ -15,13 +15,19 @@ from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.params import Params, Prelearn
 from deepcq.results import Prelearned, TrialResult
-from deepcq.tabular import kernels, sparse
+from deepcq.tabular import convergence, kernels, sparse
 
 DEFAULT_MEMORY_LIMIT = 4 * 2**30
 
 
 def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
-    """Each agent alone in its single-agent game (pursuit: one shared run, random placements)."""
+    """Each agent alone in its single-agent game (pursuit: one shared run, random placements).
+
+    ``stop=fixed`` (the thesis) runs ``params.episodes`` in one compiled call; ``auto`` runs chunks of
+    ``check_every`` episodes on the same tables and random stream until :mod:`deepcq.tabular.convergence`
+    says they have converged, at most ``episodes``.  Agents are prelearned one after the other, each
+    stopping on its own tables; ``steps`` is padded with 0 past an agent's last episode
+    (:attr:`Prelearned.episodes_run`)."""
     window = 20
     runs = [game.single_agent(0)] if game.kind == "pursuit" else [game.single_agent(k) for k in range(game.n_agents)]
     kernels.seed_rng(seed)
@@ -31,10 +37,18 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
         buf = np.zeros((game.n_states * 4, window))
         count = np.zeros(game.n_states * 4, dtype=np.int64)
         st = np.zeros(params.episodes, dtype=np.int64)
-        start = int(single.starts[0]) if len(single.starts) else -1
-        kernels.prelearn(single.nbr, single.cell_rc, single.height, single.width, start, int(single.goals[0]),
-                         single.target, single.random_placement, single.rewards, single.max_steps,
-                         params.episodes, params.epsilon, params.alpha, params.gamma, q, buf, count, st)
+        if params.stop == "fixed":
+            _prelearn_episodes(single, params, params.episodes, q, buf, count, st)
+        else:
+            monitor = convergence.Monitor(single, window, params.stable_checks)
+            done = 0
+            while done < params.episodes:
+                chunk = min(params.check_every, params.episodes - done)
+                _prelearn_episodes(single, params, chunk, q, buf, count, st[done:])
+                done += chunk
+                if monitor.check(q, count):
+                    break
+            st = st[:done]
         seen = np.minimum(count, window)
         er = np.where(seen > 0, buf.sum(axis=1) / np.maximum(seen, 1), 0.0)  # unseen slots of buf are 0
         # a constant window's ER is exactly its value (the detector compares constant windows with ER
@@ -48,7 +62,17 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
         steps.append(st)
     if game.kind == "pursuit":
         qs, ers, ns = qs * game.n_agents, ers * game.n_agents, ns * game.n_agents
+    longest = max(len(st) for st in steps)
+    steps = [np.pad(st, (0, longest - len(st))) for st in steps]
     return Prelearned(np.stack(qs), np.stack(ers), np.stack(ns), np.stack(steps))
+
+
+def _prelearn_episodes(single: Game, params: Prelearn, episodes: int, q, buf, count, steps_out) -> None:
+    """``episodes`` more prelearning episodes on the tables (the random stream goes on where it was)."""
+    start = int(single.starts[0]) if len(single.starts) else -1
+    kernels.prelearn(single.nbr, single.cell_rc, single.height, single.width, start, int(single.goals[0]),
+                     single.target, single.random_placement, single.rewards, single.max_steps,
+                     episodes, params.epsilon, params.alpha, params.gamma, q, buf, count, steps_out)
 
 
 def _outputs(episodes: int, n: int):

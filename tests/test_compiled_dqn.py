@@ -8,6 +8,7 @@ import pytest
 import torch
 from numba import njit
 
+from deepcq.envs.solve import greedy_route_failures
 from deepcq.neural import MLPConfig, prelearned_nets
 from deepcq.neural import compiled_dqn as cd
 from deepcq.neural.nets import features, make_mlp
@@ -100,19 +101,12 @@ def test_a_network_does_not_depend_on_its_batch_and_a_seed_repeats():
 
 
 def _greedy_failures(game, nets) -> int:
-    fails = 0
+    q = np.zeros((game.n_agents, game.n_states, 4), np.float32)
     for k, state in enumerate(nets):
         net = Stacked(1, [game.n_states, 64, 64, 4], "relu", "cpu", requires_grad=False)
         net.load(0, state)
-        q = net.forward(net.onehot_first([torch.arange(game.n_states)[None]]))[0].numpy()
-        for cell in range(game.n_cells):
-            s = cell
-            for _ in range(game.n_cells):
-                if s == game.goals[k]:
-                    break
-                s = game.nbr[s, int(np.argmax(q[s]))]
-            fails += int(s != game.goals[k])
-    return fails
+        q[k] = net.forward(net.onehot_first([torch.arange(game.n_states)[None]]))[0].numpy()
+    return greedy_route_failures(game, q)
 
 
 def test_learns_every_route_of_tunnel_to_goal():

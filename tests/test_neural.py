@@ -12,6 +12,7 @@ import yaml
 
 from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.methods import get_method
+from deepcq.envs.solve import greedy_route_failures
 from deepcq.neural import MLPConfig, build_cq, prelearned_nets, run_trial
 from deepcq.params import Params, Prelearn
 from deepcq.tabular.learner import prelearn
@@ -237,21 +238,7 @@ def test_learns_tunnel_to_goal_short(tunnel):
     # wU trained Q_k on the multi-agent states only; with the kept share of prelearning transitions its
     # greedy policy still reaches the goal from every cell (measured with wu_prelearned_share 0 on the same
     # game capped at 300 steps: it failed from 36 of the 50 agent-cells after these 300 episodes)
-    assert _greedy_failures(game, r.tables["q"].numpy()) == 0
-
-
-def _greedy_failures(game, q):
-    """Cells (summed over agents) from which following argmax ``q[k]`` alone does not reach agent k's goal."""
-    fails = 0
-    for k in range(game.n_agents):
-        for cell in range(game.n_cells):
-            s = cell
-            for _ in range(game.n_cells):
-                if s == game.goals[k]:
-                    break
-                s = game.nbr[s, int(np.argmax(q[k, s]))]
-            fails += int(s != game.goals[k])
-    return fails
+    assert greedy_route_failures(game, r.tables["q"].numpy()) == 0
 
 
 def test_fit_prelearning_regresses_the_table_and_reads_model_transitions(tunnel):
@@ -263,7 +250,7 @@ def test_fit_prelearning_regresses_the_table_and_reads_model_transitions(tunnel)
     L, _ = build_cq(game, get_method("gpcqwu"), params, 0, MLPConfig(prelearn_mode="fit", fit_steps=600), pre=pre,
                     nets=nets)
     assert np.abs(L.q[0] - pre.q).mean() < 0.05  # the acting values are the fitted Q_k
-    assert _greedy_failures(game, L.q[0]) == 0
+    assert greedy_route_failures(game, L.q[0]) == 0
     rows = model_transitions(game, pre.er, pre.er_n)
     for k, tr in enumerate(rows):
         agent, s, a, r, s2, term = tr.numpy().T

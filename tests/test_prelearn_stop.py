@@ -13,6 +13,7 @@ import pytest
 
 from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.envs.layout import parse_layout
+from deepcq.envs.solve import greedy_route_failures
 from deepcq.params import Params, Prelearn
 from deepcq.prelearning import game_digest
 from deepcq.tabular import convergence, kernels
@@ -123,14 +124,7 @@ def test_auto_stops_early_on_tunnel_to_goal_with_greedy_routes_from_every_cell()
     used = pre.episodes_run
     assert (used < 10_000).all() and (used % 100 == 0).all() and (used >= 600).all()
     assert pre.steps.shape == (2, used.max()) and (pre.steps[np.arange(2), used - 1] > 0).all()
-    for k in range(game.n_agents):
-        for cell in range(game.n_cells):
-            s = cell
-            for _ in range(game.n_cells):
-                if s == game.goals[k]:
-                    break
-                s = game.nbr[s, int(np.argmax(pre.q[k, s]))]
-            assert s == game.goals[k], (k, cell)
+    assert greedy_route_failures(game, pre.q) == 0
 
 
 def test_auto_at_the_cap_is_fixed():

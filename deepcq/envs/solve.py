@@ -134,3 +134,19 @@ def single_agent_steps(game: Game) -> list[int]:
 def lower_bound_steps(game: Game) -> int:
     """The largest single-agent shortest path: a lower bound on the joint optimum."""
     return max(single_agent_steps(game))
+
+
+def greedy_route_failures(game: Game, q: np.ndarray) -> int:
+    """Maze cells (summed over agents) from which following ``argmax q[k]`` alone, agent k on its own,
+    does not reach agent k's goal within as many moves as there are cells: 0 when every prelearned or
+    learned ``Q_k`` (``q[k]`` of shape ``[n_cells, 4]``) has a greedy route to the goal from everywhere."""
+    fails = 0
+    for k in range(game.n_agents):
+        for cell in range(game.n_cells):
+            s = cell
+            for _ in range(game.n_cells):
+                if s == game.goals[k]:
+                    break
+                s = int(game.nbr[s, int(np.argmax(q[k, s]))])
+            fails += int(s != game.goals[k])
+    return fails

@@ -13,7 +13,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from deepcq.cli import precheck_overrides
+from deepcq.cli import keep_interrupts, precheck_overrides
 
 CONFIG_DIR = "configs"  # next to this file (Hydra resolves config_path against it, the pre-check too)
 
@@ -38,6 +38,7 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
+    keep_interrupts()
     try:
         precheck_overrides(sys.argv[1:], Path(__file__).resolve().parent / CONFIG_DIR)
         main()

@@ -98,3 +98,21 @@ def _keys(config_dir: str, group: str, overrides: list[str]) -> list[str]:
     for part in filter(None, group.split(".")):
         cfg = cfg.get(part) if hasattr(cfg, "get") else None
     return sorted(cfg.keys()) if hasattr(cfg, "keys") else []
+
+
+def _redeliver_interrupt(unraisable) -> None:
+    """``sys.unraisablehook``: a Ctrl-C that arrives while a C callback runs (llvmlite's object-cache
+    callback while numba compiles) is swallowed there, printed as "Exception ignored ... Traceback",
+    and the run goes on as if nothing was asked; deliver it again to the main thread, quietly, so the
+    run stops as Ctrl-C anywhere else stops it. Other unraisable errors go to the default hook."""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        import _thread
+
+        _thread.interrupt_main()
+        return
+    sys.__unraisablehook__(unraisable)
+
+
+def keep_interrupts() -> None:
+    """Install :func:`_redeliver_interrupt` (the command-line entry points call this first)."""
+    sys.unraisablehook = _redeliver_interrupt

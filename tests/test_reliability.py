@@ -311,3 +311,25 @@ def test_resume_reads_a_run_made_before_later_keys_with_what_it_ran(tmp_path):
     compiled = dict(cfg, resume=True, backend=dict(cfg["backend"], prelearn_engine="compiled"))
     with pytest.raises(runmod.ConfigError, match=r"different settings \(backend\.prelearn_engine\)$"):
         runmod.run(compiled, run_dir, log=lambda *_: None)
+
+
+def test_a_ctrl_c_swallowed_by_a_c_callback_is_delivered_again(monkeypatch):
+    """Ctrl-C during numba compilation can land in llvmlite's ctypes callback, which swallows it and
+    prints a traceback; the CLI's hook re-raises it in the main thread and prints nothing."""
+    import types
+
+    from deepcq import cli
+
+    shown = []
+    monkeypatch.setattr(sys, "__unraisablehook__", shown.append)
+    swallowed = types.SimpleNamespace(exc_type=KeyboardInterrupt, exc_value=KeyboardInterrupt(), exc_traceback=None,
+                                      err_msg=None, object=None)
+    with pytest.raises(KeyboardInterrupt):
+        cli._redeliver_interrupt(swallowed)
+        for _ in range(1000):  # the interrupt arrives at the main thread's next bytecode boundary
+            time.sleep(0.001)
+    assert shown == []
+    other = types.SimpleNamespace(exc_type=ValueError, exc_value=ValueError("x"), exc_traceback=None, err_msg=None,
+                                  object=None)
+    cli._redeliver_interrupt(other)
+    assert shown == [other]

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from deepcq import io as dio
-from deepcq.reproduce import PURSUIT_MAX_STEPS
+from deepcq.reproduce import PURSUIT_MAX_STEPS, split_key_values
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = "extensions.md"
@@ -429,18 +429,11 @@ def parse_args(argv: list[str]) -> dict:
     all_games, methods, varies = STUDIES[study].games, STUDIES[study].methods, STUDIES[study].varies
     opts = {"trials": "50", "jobs": "1", "out": str(ROOT / "outputs" / "extensions"), "docs": str(ROOT / "docs"),
             "games": ",".join(g.label for g in all_games), "methods": ",".join(methods)}
-    extra = []
-    for arg in rest:
-        key, sep, value = arg.partition("=")
-        if not sep:
-            raise ValueError(f"argument {arg!r} is not key=value; allowed keys: {', '.join(opts)}, or any train.py "
-                             "override")
-        if key in opts:
-            opts[key] = value
-        elif key.lstrip("+~") == varies:
+    extra = split_key_values(rest, opts)
+    for arg in extra:
+        key = arg.partition("=")[0]
+        if key.lstrip("+~") == varies:
             raise ValueError(f"{key} is what the {study} study varies; it cannot be set")
-        else:
-            extra.append(arg)
     try:
         trials, jobs = int(opts["trials"]), int(opts["jobs"])
     except ValueError:

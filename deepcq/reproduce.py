@@ -135,20 +135,33 @@ def parse_launcher_option(key: str, value: str) -> tuple[str, object]:
     return name, typed
 
 
+def split_key_values(argv: list[str], opts: dict, also: str = "") -> list[str]:
+    """Set ``opts[key]`` from every ``key=value`` of ``argv`` whose key is one of ``opts``'s; returns the
+    others (train.py overrides, in order); a one-line error for an argument that is not ``key=value``
+    (``also``: other keys the command takes, for that message)."""
+    extra = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep:
+            raise ValueError(f"argument {arg!r} is not key=value; allowed keys: {', '.join(opts)}{also}, "
+                             "or any train.py override")
+        if key in opts:
+            opts[key] = value
+        else:
+            extra.append(arg)
+    return extra
+
+
 def parse_grid_args(argv: list[str], defaults: dict) -> dict:
     """``key=value`` arguments of the grid commands (reproduce, compare): the keys of ``defaults``
     (``trials``, ``jobs``, ``pursuit_max_steps`` integers >= 1; ``games``, ``methods`` comma lists,
     checked), ``launcher`` (one of :data:`LAUNCHERS`) and its ``launcher.*`` options
     (``launcher_options``, checked), every other ``key=value`` passed on as a train.py override (``extra``)."""
-    opts, extra, launcher_options = {**defaults, "launcher": "joblib"}, [], {}
-    for arg in argv:
-        key, sep, value = arg.partition("=")
-        if not sep:
-            raise ValueError(f"argument {arg!r} is not key=value; allowed keys: {', '.join(opts)}, launcher.*, "
-                             "or any train.py override")
-        if key in opts:
-            opts[key] = value
-        elif key.startswith("launcher."):
+    opts, launcher_options = {**defaults, "launcher": "joblib"}, {}
+    extra = []
+    for arg in split_key_values(argv, opts, ", launcher.*"):
+        key, _, value = arg.partition("=")
+        if key.startswith("launcher."):
             name, typed = parse_launcher_option(key, value)
             launcher_options[name] = typed
         else:

@@ -37,14 +37,12 @@ RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
 NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
-#: Result keys added after runs were made: a run directory without one ran its default.
-RESULT_DEFAULTS = {"partner": "random"}
-#: Backend keys added after runs were made, with what a run directory without one ran: the torch
-#: prelearning engine (the only one before the key), and the deep family's settings, which do not
-#: change a run of the methods there were before them (None: take the resumed run's value)
-BACKEND_ADDED = {"prelearn_engine": "torch", "deep": None}
-#: Prelearning keys added after runs were made: a run directory without them prelearned a fixed length
-PRELEARN_ADDED = {"stop": "fixed", "check_every": 100, "stable_checks": 5}
+#: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
+#: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
+#: before the key); None: settings that change no run of the methods there were before them (the
+#: deep family's), compared as the resumed run's own values
+ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
+              "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None}
 
 
 ConfigError = rundir.ConfigError
@@ -244,20 +242,24 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
         return
-    old = {**RESULT_DEFAULTS, **yaml.safe_load(config_path.read_text())}
-    cfg = {**RESULT_DEFAULTS, **cfg}
-    for c in (old, cfg):
-        if isinstance(c.get("prelearn"), dict):
-            c["prelearn"] = {**PRELEARN_ADDED, **c["prelearn"]}
-    old_backend, backend = old.get("backend"), cfg.get("backend")
-    if isinstance(old_backend, dict) and isinstance(backend, dict) and old_backend.get("name") == backend.get("name"):
-        old["backend"] = {**{k: backend[k] if then is None else then for k, then in BACKEND_ADDED.items()
-                             if k in backend and k not in old_backend}, **old_backend}
-    old, cfg = flatten(_config_for_compare(old)), flatten(_config_for_compare(cfg))
+    old = flatten(_config_for_compare(yaml.safe_load(config_path.read_text())))
+    cfg = flatten(_config_for_compare(cfg))
+    old, cfg = _with_added_keys(old, cfg), _with_added_keys(cfg, old)
     if old != cfg:
         diff = sorted(k for k in set(old) | set(cfg) if old.get(k) != cfg.get(k))
         raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")
     rundir.check_game_stamp(run_dir, game)
+
+
+def _with_added_keys(flat: dict, other: dict) -> dict:
+    """The dotted settings ``flat`` with each :data:`ADDED_KEYS` key it lacks: what a run made before
+    the key ran, or (None) ``other``'s value."""
+    out = dict(flat)
+    for key, then in ADDED_KEYS.items():
+        under = lambda c: {k: v for k, v in c.items() if k == key or k.startswith(key + ".")}  # noqa: E731
+        if not under(flat):
+            out.update(under(other) if then is None else {key: then})
+    return out
 
 
 def _finished_trials(cfg: dict, run_dir: Path, episodes: int, log) -> tuple[dict[int, dict], list[int]]:

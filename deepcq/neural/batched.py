@@ -24,6 +24,7 @@ from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
+from deepcq.neural.nets import compiled_features
 from deepcq.neural.stacked import Stacked
 from deepcq.params import Params
 from deepcq.results import Prelearned, TrialResult
@@ -36,20 +37,9 @@ PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "a
              "status", "q", "trial_ids")
 PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
                "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
-PAIR_ROWS = 1024
-DROP_SHARE = 4  # finished trials leave the batch once they are a quarter of it (copying the rest costs time)  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
+PAIR_ROWS = 1024  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
+DROP_SHARE = 4  # finished trials leave the batch once they are a quarter of it (copying the rest costs time)
 GO = 5  # status of a trial that is to run its segment
-
-
-def _features(game: Game, kind: str):
-    """Numba-side input features: one-hot inputs need none (row gathers); coords are float vectors."""
-    from deepcq.neural.nets import features
-
-    n, S = game.n_agents, game.n_states
-    if kind == "onehot":
-        return np.zeros((n, S, 0), np.float32), np.zeros((S, 0), np.float32)
-    own, other = features(game, kind)
-    return np.ascontiguousarray(own.numpy(), np.float32), np.ascontiguousarray(other.numpy(), np.float32)
 
 
 class BatchedCQ:
@@ -68,7 +58,7 @@ class BatchedCQ:
         nets = nets if len(nets) == B else nets * B
         self.wu = method.update_unaugmented
         self.onehot = cfg.features == "onehot"
-        self.own_np, self.other_np = _features(game, cfg.features)
+        self.own_np, self.other_np = compiled_features(game, cfg.features)
         f_own = S if self.onehot else self.own_np.shape[2]
         f_other = S if self.onehot else self.other_np.shape[1]
         if not self.onehot:

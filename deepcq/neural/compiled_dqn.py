@@ -28,7 +28,7 @@ from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.envs.game import Game
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.kernels import EP_SIZE, RELU, TANH, _activate
-from deepcq.neural.nets import make_mlp
+from deepcq.neural.nets import compiled_features, make_mlp
 from deepcq.neural.stacked import Stacked
 from deepcq.tabular.kernels import EP_COLLISIONS, EP_INDEX, EP_T, EP_TARGET, begin_episode, finish_episode, greedy, \
     rand_int, row_max
@@ -331,14 +331,8 @@ def prelearn_compiled(game: Game, gamma: float, epsilon: float, cfg: MLPConfig, 
     game, copied to every agent, as there)."""
     n, S = game.n_agents, game.n_states
     runs = [0] if game.kind == "pursuit" else list(range(n))
-    if cfg.features == "onehot":
-        own = np.zeros((n, S, 0), np.float32)
-        n_in = S
-    else:
-        from deepcq.neural.nets import features
-
-        own = np.ascontiguousarray(features(game, cfg.features)[0].numpy(), np.float32)
-        n_in = own.shape[2]
+    own, _ = compiled_features(game, cfg.features)
+    n_in = S if cfg.features == "onehot" else own.shape[2]
     sizes_list = [n_in, *cfg.hidden, 4]
     template = Stacked(1, sizes_list, cfg.activation, "cpu", requires_grad=False)
     P = template.flat.shape[0]
@@ -382,17 +376,13 @@ def prelearn_compiled(game: Game, gamma: float, epsilon: float, cfg: MLPConfig, 
     results = []
     for i, _ in enumerate(seeds):
         nets, steps, replays = [], [], []
-        for j, k in enumerate(runs):
-            g = i * len(runs) + j
+        for k in range(n):  # pursuit: every agent gets its own copy of agent 0's network and replay
+            g = i * len(runs) + (0 if game.kind == "pursuit" else k)
             template.flat.copy_(torch.from_numpy(w[g]))
             nets.append(template.state(0))
             steps.append(out_steps[g])
-            replays.append(torch.from_numpy(rep[g, : min(rep_n[g], cfg.buffer_size)].copy()))
-        if game.kind == "pursuit":
-            nets, steps, replays = [nets[0]] * n, steps * n, replays * n
-        for k in range(n):
-            rows = replays[k].clone()
+            rows = torch.from_numpy(rep[g, : min(rep_n[g], cfg.buffer_size)].copy())
             rows[:, 0] = k
-            replays[k] = rows
-        results.append(([{name: t.clone() for name, t in net.items()} for net in nets], np.stack(steps), replays))
+            replays.append(rows)
+        results.append((nets, np.stack(steps), replays))
     return results

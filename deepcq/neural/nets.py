@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import operator
 
+import numpy as np
 import torch
 from torch import nn
 from torchrl.modules import MLP
@@ -65,6 +66,16 @@ def features(game: Game, kind: str, device="cpu") -> tuple[torch.Tensor, torch.T
     off = torch.stack([idx // side - (game.height - 1), idx % side - (game.width - 1)], dim=1).float()
     off = off / torch.tensor([h, w], dtype=torch.float32)
     return off.expand(n, S, 2).contiguous().to(device), off.to(device)
+
+
+def compiled_features(game: Game, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`features` as the compiled loops take them (float32 arrays): one-hot inputs need none
+    (their first layer is a row gather), so they are empty ``[n, S, 0]`` and ``[S, 0]``."""
+    n, S = game.n_agents, game.n_states
+    if kind == "onehot":
+        return np.zeros((n, S, 0), np.float32), np.zeros((S, 0), np.float32)
+    own, other = features(game, kind)
+    return np.ascontiguousarray(own.numpy(), np.float32), np.ascontiguousarray(other.numpy(), np.float32)
 
 
 STATE_BLOCK = 1024  # states per forward pass when a network is evaluated at every local state

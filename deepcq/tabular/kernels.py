@@ -155,6 +155,12 @@ def aug_key(k, sk, sl, n_states):
 
 
 @njit(cache=True, inline="always")
+def w2_key(k, sk, a, sl, n_states, n_actions):
+    """Key of agent ``k``'s stage-2 window of action ``a`` at ``(s_k, s_l)``."""
+    return ((k * n_states + sk) * n_actions + a) * n_states + sl
+
+
+@njit(cache=True, inline="always")
 def augment(k, sk, sl, n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, cause, t_episode):
     """Open the pair ``(s_k, s_l)`` of agent ``k``: its Q-values start as a copy of ``Q_k(s_k)``."""
     row = aug_used[0]
@@ -250,7 +256,7 @@ def partner_score(partner, k, m, s, pos, cell_rc, er, match_agent, match_row, au
     n_states, n_actions = er.shape[1], er.shape[2]
     best_t, best_effect = -1.0, -1.0
     for a in range(n_actions):
-        row2 = sparse.lookup(w2_keys, w2_rows, ((k * n_states + s[k]) * n_actions + a) * n_states + s[l])
+        row2 = sparse.lookup(w2_keys, w2_rows, w2_key(k, s[k], a, s[l], n_states, n_actions))
         if row2 < 0 or w2_n[row2] < w2_buf.shape[1]:
             continue
         t = t_statistic(w2_buf[row2], er[k, s[k], a])
@@ -346,7 +352,7 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
                     dup = True
             if dup:
                 continue
-            key2 = ((k * n_states + sk) * n_actions + a) * n_states + s[l]
+            key2 = w2_key(k, sk, a, s[l], n_states, n_actions)
             row2 = sparse.lookup(w2_keys, w2_rows, key2)
             if row2 < 0:
                 row2 = w2_used[0]

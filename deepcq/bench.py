@@ -43,8 +43,7 @@ from typing import Callable
 
 import numpy as np
 
-from deepcq.envs.game import THESIS_PURSUIT_IDS, Game, maze_game, pursuit_game
-from deepcq.envs.layout import BUILTIN_LAYOUTS
+from deepcq.envs.game import THESIS_GAMES, Game, maze_game, thesis_game
 from deepcq.methods import CQ_FAMILY, THESIS_METHODS, get_method
 from deepcq.params import Params, Prelearn
 from deepcq.pinning import pin_one_cpu
@@ -69,12 +68,10 @@ def record(method: str, env: str, backend: str, phase: str, agent_steps: int, se
 
 def game_by_name(name: str) -> Game:
     """A built-in maze (``isr``, ``cmu``, ...) or a thesis pursuit pattern (``pursuit1`` .. ``pursuit7``)."""
-    if name in BUILTIN_LAYOUTS:
-        return maze_game(name)
-    if name.startswith("pursuit") and name[7:].isdigit() and int(name[7:]) in THESIS_PURSUIT_IDS:
-        return pursuit_game(THESIS_PURSUIT_IDS[int(name[7:])])
-    allowed = ", ".join(BUILTIN_LAYOUTS + tuple(f"pursuit{i}" for i in THESIS_PURSUIT_IDS))
-    raise ValueError(f"unknown env {name!r}; allowed: {allowed}")
+    game = thesis_game(name)
+    if game is None:
+        raise ValueError(f"unknown env {name!r}; allowed: {', '.join(THESIS_GAMES)}")
+    return game
 
 
 def _timed(fn: Callable[[], int], repeat: int, min_seconds: float) -> tuple[int, float]:

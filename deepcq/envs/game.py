@@ -12,7 +12,7 @@ import dataclasses
 import numpy as np
 
 from deepcq.envs.dynamics import local_state
-from deepcq.envs.layout import ACTIONS, MAX_LAYOUT_CELLS, MOVES, Layout, LayoutError, load_layout
+from deepcq.envs.layout import ACTIONS, BUILTIN_LAYOUTS, MAX_LAYOUT_CELLS, MOVES, Layout, LayoutError, load_layout
 from deepcq.envs.solve import single_agent_steps
 
 #: The thesis's rewards: move, wall bump, collision, goal (docs/behaviour.md 2).
@@ -217,3 +217,17 @@ def pursuit_game(pattern: int | None = 0, size: int = 7, n_agents: int | None = 
         raise ValueError(f"pursuit pattern {pattern} has {len(agents)} agents, got n_agents={n_agents}")
     return Game(name=f"pursuit_id{pattern}", starts=np.array([cell_index[r, c] for r, c in agents], dtype=np.int64),
                 goals=np.full(len(agents), -1, np.int64), target=int(cell_index[target]), **base)
+
+
+#: the thesis's twelve games by name: its five mazes (docs/envs.md) and its pursuit patterns 1-7
+THESIS_GAMES = BUILTIN_LAYOUTS + tuple(f"pursuit{i}" for i in THESIS_PURSUIT_IDS)
+
+
+def thesis_game(name: str) -> Game | None:
+    """One of :data:`THESIS_GAMES` (a built-in maze, or ``pursuit1`` .. ``pursuit7``), or None for any
+    other name (the callers say what else they take)."""
+    if name in BUILTIN_LAYOUTS:
+        return maze_game(name)
+    if name.startswith("pursuit") and name[7:].isdigit() and int(name[7:]) in THESIS_PURSUIT_IDS:
+        return pursuit_game(THESIS_PURSUIT_IDS[int(name[7:])])
+    return None

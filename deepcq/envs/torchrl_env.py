@@ -22,14 +22,13 @@ from torchrl.envs import EnvBase
 
 from deepcq import numba_cache
 from deepcq.envs.dynamics import joint_step_into, local_state
-from deepcq.envs.game import THESIS_PURSUIT_IDS, Game, maze_game, pursuit_game
-from deepcq.envs.layout import BUILTIN_LAYOUTS
+from deepcq.envs.game import THESIS_GAMES, Game, pursuit_game, thesis_game
 
 GROUP = "agents"
 N_ACTIONS = 4
 #: ``make`` takes these names: the five mazes, the thesis's seven pursuit patterns, and the default
 #: ``generated`` (32 x 32, 4 agents) and ``pursuit_large`` (15 x 15, 3 agents) games of ``configs/env``.
-GAMES = BUILTIN_LAYOUTS + tuple(f"pursuit{k}" for k in THESIS_PURSUIT_IDS) + ("generated", "pursuit_large")
+GAMES = THESIS_GAMES + ("generated", "pursuit_large")
 RUNNING, TERMINATED, TRUNCATED = 0, 1, 2
 
 _previous_cache = numba_cache.key_on(__name__, "deepcq.envs.dynamics")
@@ -123,10 +122,9 @@ numba_cache.restore(_previous_cache)
 
 def game_by_name(name: str) -> Game:
     """One of :data:`GAMES`, built as ``configs/env/<name>.yaml`` builds it."""
-    if name in BUILTIN_LAYOUTS:
-        return maze_game(name)
-    if name.startswith("pursuit") and name[7:].isdigit() and int(name[7:]) in THESIS_PURSUIT_IDS:
-        return pursuit_game(THESIS_PURSUIT_IDS[int(name[7:])])
+    game = thesis_game(name)
+    if game is not None:
+        return game
     if name == "generated":
         from deepcq.envs.generated import generated_game
 

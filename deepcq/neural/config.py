@@ -19,6 +19,64 @@ MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_sha
 DEEP_LOSSES = ("l2", "smooth_l1", "l1")
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+class _Checks:
+    """One-line checks of a settings dataclass's fields (``MLPConfig``, ``DeepConfig``): each failure is
+    ``{prefix}{name} must be {allowed}, got {value!r}``."""
+
+    def __init__(self, obj, prefix: str):
+        self.obj, self.prefix = obj, prefix
+
+    def fail(self, name: str, allowed: str):
+        raise ValueError(f"{self.prefix}{name} must be {allowed}, got {getattr(self.obj, name)!r}")
+
+    def choices(self, pairs) -> None:
+        for name, allowed in pairs:
+            if getattr(self.obj, name) not in allowed:
+                self.fail(name, "one of " + ", ".join(allowed))
+
+    def ints(self, names, lo: int = 1, optional: bool = False, allowed: str | None = None) -> None:
+        """Integers >= ``lo`` (``optional``: or None)."""
+        what = allowed or (("a positive integer" if lo == 1 else f"an integer >= {lo}") + (" or null" if optional else ""))
+        for name in names:
+            v = getattr(self.obj, name)
+            if not (optional and v is None) and (not _is_int(v) or v < lo):
+                self.fail(name, what)
+
+    def numbers(self, names, hi: float | None, lo_open: bool = True) -> None:
+        """Numbers in (0, hi] (``lo_open``) or [0, hi]; ``hi=None``: no upper bound."""
+        if hi is None:
+            what = "a number > 0" if lo_open else "a number >= 0"
+        else:
+            what = f"a number in {'(' if lo_open else '['}0, {hi:g}]"
+        for name in names:
+            v = getattr(self.obj, name)
+            if (isinstance(v, bool) or not isinstance(v, (int, float))
+                    or not ((v > 0 if lo_open else v >= 0) and (hi is None or v <= hi))):  # nan fails
+                self.fail(name, what)
+
+    def flags(self, names) -> None:
+        for name in names:
+            if not isinstance(getattr(self.obj, name), bool):
+                self.fail(name, "true or false")
+
+    def hidden(self) -> None:
+        """``hidden``: a non-empty list of positive widths (one integer is one layer), stored as a tuple."""
+        hidden = self.obj.hidden
+        hidden = (hidden,) if _is_int(hidden) else hidden
+        if not isinstance(hidden, (list, tuple)) or not hidden or not all(_is_int(h) and h > 0 for h in hidden):
+            self.fail("hidden", "a non-empty list of positive integers")
+        object.__setattr__(self.obj, "hidden", tuple(hidden))
+
+    def buffer_holds_batch(self) -> None:
+        b, m, p = self.obj.buffer_size, self.obj.batch_size, self.prefix
+        if b < m:
+            raise ValueError(f"{p}buffer_size ({b}) must be >= {p}batch_size ({m})")
+
+
 @dataclasses.dataclass(frozen=True)
 class DeepConfig:
     """The settings of the deep MARL methods ``iql``, ``vdn`` and ``qmix`` (``backend.deep.*``): a group
@@ -48,42 +106,18 @@ class DeepConfig:
     loss: str = "l2"  # BenchMARL loss_function
 
     def __post_init__(self):
-        def bad(name, allowed):
-            raise ValueError(f"backend.deep.{name} must be {allowed}, got {getattr(self, name)!r}")
-
-        def integer(v):
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        for name in ("envs", "steps_per_batch", "updates_per_batch", "batch_size", "buffer_size", "mixer_embed_dim",
-                     "target_period"):
-            if not integer(getattr(self, name)) or getattr(self, name) < 1:
-                bad(name, "a positive integer")
-        for name in ("frames", "anneal"):
-            v = getattr(self, name)
-            if v is not None and (not integer(v) or v < 1):
-                bad(name, "a positive integer or null")
-        for name, allowed in (("activation", ACTIVATIONS), ("target_update", TARGET_UPDATES), ("loss", DEEP_LOSSES)):
-            if getattr(self, name) not in allowed:
-                bad(name, "one of " + ", ".join(allowed))
-        hidden = (self.hidden,) if integer(self.hidden) else self.hidden
-        if not isinstance(hidden, (list, tuple)) or not hidden or not all(integer(h) and h > 0 for h in hidden):
-            bad("hidden", "a non-empty list of positive integers")
-        object.__setattr__(self, "hidden", tuple(hidden))
-        for name, lo, hi in (("lr", 0.0, 10.0), ("adam_eps", 0.0, 1.0), ("tau", 0.0, 1.0), ("gamma", 0.0, 1.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo < v <= hi:
-                bad(name, f"a number in ({lo:g}, {hi:g}]")
-        for name in ("eps_init", "eps_end"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-                bad(name, "a number in [0, 1]")
-        if isinstance(self.grad_clip, bool) or not isinstance(self.grad_clip, (int, float)) or self.grad_clip < 0:
-            bad("grad_clip", "a number >= 0")
-        if not isinstance(self.share_params, bool):
-            bad("share_params", "true or false")
-        if self.buffer_size < self.batch_size:
-            raise ValueError(f"backend.deep.buffer_size ({self.buffer_size}) must be >= backend.deep.batch_size "
-                             f"({self.batch_size})")
+        c = _Checks(self, "backend.deep.")
+        c.ints(("envs", "steps_per_batch", "updates_per_batch", "batch_size", "buffer_size", "mixer_embed_dim",
+                "target_period"))
+        c.ints(("frames", "anneal"), optional=True)
+        c.choices((("activation", ACTIVATIONS), ("target_update", TARGET_UPDATES), ("loss", DEEP_LOSSES)))
+        c.hidden()
+        c.numbers(("lr",), hi=10.0)
+        c.numbers(("adam_eps", "tau", "gamma"), hi=1.0)
+        c.numbers(("eps_init", "eps_end"), hi=1.0, lo_open=False)
+        c.numbers(("grad_clip",), hi=None, lo_open=False)
+        c.flags(("share_params",))
+        c.buffer_holds_batch()
 
     @classmethod
     def from_dict(cls, d) -> "DeepConfig":
@@ -137,53 +171,26 @@ class MLPConfig:
     deep: DeepConfig = dataclasses.field(default_factory=DeepConfig)  # iql, vdn, qmix (backend.deep.*)
 
     def __post_init__(self):
-        object.__setattr__(self, "deep", DeepConfig.from_dict(self.deep))
-        def bad(name, allowed):
-            raise ValueError(f"backend.{name} must be {allowed}, got {getattr(self, name)!r}")
-
-        for name, allowed in (("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
-                              ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
-                              ("prelearn_mode", PRELEARN_MODES), ("prelearn_engine", PRELEARN_ENGINES)):
-            if getattr(self, name) not in allowed:
-                bad(name, "one of " + ", ".join(allowed))
-        hidden = self.hidden
-        if isinstance(hidden, int) and not isinstance(hidden, bool):
-            hidden = (hidden,)
-        if (not isinstance(hidden, (list, tuple)) or not hidden
-                or not all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in hidden)):
-            bad("hidden", "a non-empty list of positive integers")
-        object.__setattr__(self, "hidden", tuple(hidden))
-        for name in ("lr", "wu_lr", "offset_lr", "tau", "fit_lr"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 < v <= (1.0 if name == "tau" else 10.0):
-                bad(name, "a number in (0, 1]" if name == "tau" else "a number in (0, 10]")
-        if isinstance(self.grad_clip, bool) or not isinstance(self.grad_clip, (int, float)) or self.grad_clip < 0:
-            bad("grad_clip", "a number >= 0")
-        for name in ("batch_size", "train_every", "updates_per_train", "buffer_size", "target_period",
-                     "prelearn_train_every", "lazy_cache_above", "replay_flush", "fit_steps"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                bad(name, "a positive integer")
-        for name in ("warmup", "num_threads"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                bad(name, "an integer >= 0")
-        v = self.batch_trials
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-            bad("batch_trials", "a positive integer or null (all trials of the run)")
+        c = _Checks(self, "backend.")
+        c.choices((("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
+                   ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
+                   ("prelearn_mode", PRELEARN_MODES), ("prelearn_engine", PRELEARN_ENGINES)))
+        c.hidden()
+        c.numbers(("lr", "wu_lr", "offset_lr"), hi=10.0)
+        c.numbers(("tau",), hi=1.0)
+        c.numbers(("fit_lr",), hi=10.0)
+        c.numbers(("grad_clip",), hi=None, lo_open=False)
+        c.ints(("batch_size", "train_every", "updates_per_train", "buffer_size", "target_period",
+                "prelearn_train_every", "lazy_cache_above", "replay_flush", "fit_steps"))
+        c.ints(("warmup", "num_threads"), lo=0)
+        c.ints(("batch_trials",), optional=True, allowed="a positive integer or null (all trials of the run)")
         if self.device == "cuda" and not _cuda_available():
             raise ValueError("backend.device is cuda but torch sees no CUDA device; allowed here: cpu")
-        v = self.prelearn_episodes
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 0):
-            bad("prelearn_episodes", "an integer >= 0 or null")
-        v = self.wu_prelearned_share
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-            bad("wu_prelearned_share", "a number in [0, 1]")
-        for name in ("zero_head", "deterministic"):
-            if not isinstance(getattr(self, name), bool):
-                bad(name, "true or false")
-        if self.buffer_size < self.batch_size:
-            raise ValueError(f"backend.buffer_size ({self.buffer_size}) must be >= backend.batch_size ({self.batch_size})")
+        c.ints(("prelearn_episodes",), lo=0, optional=True)
+        c.numbers(("wu_prelearned_share",), hi=1.0, lo_open=False)
+        c.flags(("zero_head", "deterministic"))
+        c.buffer_holds_batch()
+        object.__setattr__(self, "deep", DeepConfig.from_dict(self.deep))
 
     def prelearning_fields(self) -> tuple:
         """The settings neural prelearning depends on (its cache key): all but the multi-agent-phase ones.

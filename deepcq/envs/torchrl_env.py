@@ -23,9 +23,10 @@ from torchrl.envs import EnvBase
 from deepcq import numba_cache
 from deepcq.envs.dynamics import joint_step_into, local_state
 from deepcq.envs.game import THESIS_GAMES, Game, pursuit_game, thesis_game
+from deepcq.envs.layout import ACTIONS
 
 GROUP = "agents"
-N_ACTIONS = 4
+N_ACTIONS = len(ACTIONS)
 #: ``make`` takes these names: the five mazes, the thesis's seven pursuit patterns, and the default
 #: ``generated`` (32 x 32, 4 agents) and ``pursuit_large`` (15 x 15, 3 agents) games of ``configs/env``.
 GAMES = THESIS_GAMES + ("generated", "pursuit_large")

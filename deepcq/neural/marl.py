@@ -27,13 +27,13 @@ from torch import nn
 from torchrl.modules import EGreedyModule, MultiAgentMLP, QMixer, QValueModule, VDNMixer
 from torchrl.objectives import DQNLoss, HardUpdate, QMixerLoss, SoftUpdate, ValueEstimators
 
+from deepcq.envs.torchrl_env import GROUP, N_ACTIONS
 from deepcq.neural.config import DeepConfig
+from deepcq.neural.nets import ACTIVATION_CLASSES
 
-A = "agents"  # the env's group (deepcq.envs.torchrl_env.GROUP)
-N_ACTIONS = 4
+A = GROUP  # the env's one group of agents
 #: the deep methods and their mixers (IQL has none: each agent is its own DQN)
 MIXERS = {"iql": None, "vdn": "vdn", "qmix": "qmix"}
-_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
 class PlayingMask(nn.Module):
@@ -138,7 +138,7 @@ def build(method: str, n_agents: int, n_states: int, action_spec, deep: DeepConf
     encode = TensorDictModule(AgentInput(n, S, with_index=shared), in_keys=[(A, "state_index")],
                               out_keys=[(A, "q_input")])
     q_net = MultiAgentMLP(S + (n if shared else 0), N_ACTIONS, n, centralized=False, share_params=shared,
-                          device=device, num_cells=list(deep.hidden), activation_class=_ACTIVATIONS[deep.activation])
+                          device=device, num_cells=list(deep.hidden), activation_class=ACTIVATION_CLASSES[deep.activation])
     values = TensorDictModule(q_net, in_keys=[(A, "q_input")], out_keys=[(A, "action_value")])
     mask = TensorDictModule(PlayingMask(), in_keys=[(A, "action_value"), (A, "terminated")],
                             out_keys=[(A, "action_value")])

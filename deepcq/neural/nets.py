@@ -12,7 +12,8 @@ from torchrl.modules import MLP
 
 from deepcq.envs.game import Game
 
-_ACT = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+#: the torch module of each ``activation`` setting (the mlp backend's networks and the deep methods')
+ACTIVATION_CLASSES = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
 #: up to this many states the identity matrix is kept and rows are gathered from it (one indexing op
@@ -91,7 +92,7 @@ def at_all_states(net: nn.Module, feats, n_states: int, device) -> torch.Tensor:
 def make_mlp(in_features: int, out_features: int, cfg, device="cpu") -> MLP:
     """torchrl's MLP; with ``zero_head`` its last layer is 0 so every Q-value starts at 0."""
     net = MLP(in_features=in_features, out_features=out_features, num_cells=list(cfg.hidden),
-              activation_class=_ACT[cfg.activation], device=device)
+              activation_class=ACTIVATION_CLASSES[cfg.activation], device=device)
     if cfg.zero_head:
         last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
         with torch.no_grad():

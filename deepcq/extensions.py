@@ -45,7 +45,7 @@ GENERATED_MAX_STEPS = 1_000
 
 
 @dataclasses.dataclass(frozen=True)
-class Game:
+class StudyGame:
     """A game of a study: its label (page and directory), reproduce's game name, extra overrides, and
     the most trials its cells run (the slowest cells run fewer; the page says so)."""
 
@@ -58,8 +58,8 @@ class Game:
         return wanted if self.max_trials is None else min(wanted, self.max_trials)
 
 
-def generated(size: int, n_agents: int, max_trials: int) -> Game:
-    return Game(f"generated{size}_{n_agents}a", "generated",
+def generated(size: int, n_agents: int, max_trials: int) -> StudyGame:
+    return StudyGame(f"generated{size}_{n_agents}a", "generated",
                 (f"env.size={size}", f"env.n_agents={n_agents}", f"max_steps={GENERATED_MAX_STEPS}"), max_trials)
 
 
@@ -69,7 +69,7 @@ def cell_dir(out: Path, study: str, game: str, method: str, setting: str, seed: 
     return Path(out) / study / game / f"{method}-{setting}-seed{seed}"
 
 
-def run_cell(study: str, method: str, game: Game, setting: list[str], label: str, trials: int, out: str,
+def run_cell(study: str, method: str, game: StudyGame, setting: list[str], label: str, trials: int, out: str,
              extra: list[str]) -> tuple[str, str, str, float]:
     """Run one cell in this process: reproduce's cell of ``(method, game)`` with the study's setting."""
     from deepcq.reproduce import cell_config
@@ -81,7 +81,7 @@ def run_cell(study: str, method: str, game: Game, setting: list[str], label: str
     return method, game.label, label, time.perf_counter() - t0
 
 
-def run_cells(args: dict, study: str, settings: dict[str, list[str]]) -> list[tuple[str, Game, str]]:
+def run_cells(args: dict, study: str, settings: dict[str, list[str]]) -> list[tuple[str, StudyGame, str]]:
     """Every (method, game, setting) cell of the study, run where not finished; returns the cells."""
     from deepcq.reproduce import is_done, launch
 
@@ -138,11 +138,11 @@ def write_section(path: Path, study: str, section: str) -> None:
 # -- study: which partner ------------------------------------------------------------------------
 
 PARTNER_GAMES = (
-    Game("tunnel_to_goal3", "tunnel_to_goal3"),
-    Game("pursuit3", "pursuit3"),
-    Game("pursuit7", "pursuit7"),
-    Game("pursuit_id5", "pursuit_id5"),
-    Game("pursuit_id9", "pursuit_id9"),
+    StudyGame("tunnel_to_goal3", "tunnel_to_goal3"),
+    StudyGame("pursuit3", "pursuit3"),
+    StudyGame("pursuit7", "pursuit7"),
+    StudyGame("pursuit_id5", "pursuit_id5"),
+    StudyGame("pursuit_id9", "pursuit_id9"),
     generated(12, 4, 16),
     generated(12, 8, 5),
 )
@@ -209,7 +209,7 @@ def _against_random(base: dict, s: dict, alpha: float) -> dict:
     return {"ratio": ratio, "lo": lo, "hi": hi, "p": p, "verdict": verdict, "pairs": pairs}
 
 
-def _partner_intro(args: dict, games: list[Game], stats: dict, n_tests: int) -> list[str]:
+def _partner_intro(args: dict, games: list[StudyGame], stats: dict, n_tests: int) -> list[str]:
     runs = invocations(args, "partner")
     produced = "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
                          f"{r['finished']})" for r in runs) or "no logged invocation (every cell was found finished)"
@@ -275,12 +275,12 @@ def _partner_evidence(compared: dict, rules: list[str], cells_per_rule: int) -> 
 
 # -- study: prelearning that stops itself --------------------------------------------------------
 
-STOP_GAMES = tuple(Game(g, g) for g in ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3", *(
+STOP_GAMES = tuple(StudyGame(g, g) for g in ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3", *(
     f"pursuit{i}" for i in range(1, 8)))) + (generated(32, 4, 20), generated(64, 4, 20), generated(128, 4, 10))
 STOP_METHODS = ("gpcq", "gpcqwu")
 
 
-def _prelearned(game: Game, setting: list[str], extra: list[str]):
+def _prelearned(game: StudyGame, setting: list[str], extra: list[str]):
     """The game's prelearned tables under ``setting`` (read from the shared cache the cells filled) and
     the single-agent games they were learned on."""
     from deepcq.prelearning import cached_prelearn
@@ -407,7 +407,7 @@ class Study:
     setting it varies (which an extra override must not set)."""
 
     run: object
-    games: tuple[Game, ...]
+    games: tuple[StudyGame, ...]
     methods: tuple[str, ...]
     varies: str
 

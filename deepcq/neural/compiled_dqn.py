@@ -309,20 +309,21 @@ numba_cache.restore(_previous_cache)
 # ---------------------------------------------------------------------------------------------
 
 
-def _init_state(seed: int, k: int, n_in: int, cfg: MLPConfig) -> dict:
-    """Network (seed, agent k)'s initial torchrl MLP, from a torch seed of its own."""
-    derived = int(np.random.SeedSequence(int(seed), spawn_key=(1 + k,)).generate_state(1, np.uint64)[0] >> np.uint64(1))
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(derived)
-        net = make_mlp(n_in, 4, cfg)
-    return {name: t.detach().clone() for name, t in net.state_dict().items()}
-
-
-def _stream(seed: int, k: int) -> np.ndarray:
+def _network_seeds(seed: int, k: int) -> tuple[np.ndarray, int]:
+    """Network (seed, agent k)'s xoshiro256** state and its torch seed, both from one ``SeedSequence``."""
     state = np.random.SeedSequence(int(seed), spawn_key=(1 + k,)).generate_state(4, np.uint64)
+    torch_seed = int(state[0] >> np.uint64(1))
     if not state.any():
         state[0] = 1
-    return state
+    return state, torch_seed
+
+
+def _init_state(torch_seed: int, n_in: int, cfg: MLPConfig) -> dict:
+    """A network's initial torchrl MLP, from a torch seed of its own."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(torch_seed)
+        net = make_mlp(n_in, 4, cfg)
+    return {name: t.detach().clone() for name, t in net.state_dict().items()}
 
 
 def prelearn_compiled(game: Game, gamma: float, epsilon: float, cfg: MLPConfig, seeds: list[int], episodes: int):
@@ -339,8 +340,10 @@ def prelearn_compiled(game: Game, gamma: float, epsilon: float, cfg: MLPConfig, 
     jobs = [(seed, k) for seed in seeds for k in runs]
     G = len(jobs)
     w = np.zeros((G, P), np.float32)
+    rng = np.zeros((G, 4), np.uint64)
     for g, (seed, k) in enumerate(jobs):
-        template.load(0, _init_state(seed, k, n_in, cfg))
+        rng[g], torch_seed = _network_seeds(seed, k)
+        template.load(0, _init_state(torch_seed, n_in, cfg))
         w[g] = template.flat.numpy()
     singles = [game.single_agent(k) for k in runs]
     starts = np.zeros((G, 1), np.int64)
@@ -352,7 +355,6 @@ def prelearn_compiled(game: Game, gamma: float, epsilon: float, cfg: MLPConfig, 
             starts[g] = single.starts
         goals[g] = single.goals
         feats[g] = own[k]
-    rng = np.stack([_stream(seed, k) for seed, k in jobs])
     hp = np.array([cfg.lr, BETAS[0], BETAS[1], ADAM_EPSILON, cfg.grad_clip, cfg.tau, gamma, epsilon], np.float64)
     ip = np.array([cfg.batch_size, cfg.prelearn_train_every, cfg.updates_per_train, cfg.warmup, cfg.buffer_size,
                    cfg.target_period, cfg.target_update == "hard", cfg.loss == "huber"], np.int64)

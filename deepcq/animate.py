@@ -12,7 +12,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib import animation  # noqa: E402
 
 from deepcq.envs.game import Game  # noqa: E402
-from deepcq.envs.layout import ACTIONS  # noqa: E402
 from deepcq.figures import AGENT_COLOURS, draw_maze  # noqa: E402
 
 
@@ -60,10 +59,7 @@ def save_rollout(path: Path, game: Game, rollout, title: str, fps: int = 3) -> i
         if t == 0:
             text = "start"
         else:
-            parts = []
-            for k in range(game.n_agents):
-                how = f"Q_aug with s_l={rollout.matched[t - 1, k]}" if rollout.used_aug[t - 1, k] else "Q_k"
-                parts.append(f"{k + 1}: {ACTIONS[rollout.actions[t - 1, k]]} ({how})")
+            parts = [f"{k + 1}: {rollout.move(t - 1, k)}" for k in range(game.n_agents)]
             text = f"step {t}\n" + "\n".join(parts)
         caption.set_text(text)
         ax.set_title(f"{title} - step {t} of {frames - 1}", fontsize=8)

@@ -67,3 +67,77 @@ def test_walls_are_drawn_on_the_side_they_block():
             assert ((col + 0.5, col + 0.5), (r - 0.5, r + 0.5)) in strokes
         if game.nbr[c, 1] == c:  # blocked below
             assert ((col - 0.5, col + 0.5), (r + 0.5, r + 0.5)) in strokes
+
+
+# -- learning episodes (--episode): the trial replayed from its seed, one episode traced ----------------
+
+
+def _records(run_dir, trial=0):
+    from deepcq.run import load_records
+
+    return load_records(Path(run_dir), trial)
+
+
+@pytest.mark.parametrize("episode", [0, 7, 1499])
+def test_a_learning_episode_replays_the_recorded_one(run_dir, episode):
+    import yaml
+
+    from deepcq.envs.game import maze_game
+    from deepcq.evaluate import learning_episode, make_env
+
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    game = maze_game("tunnel_to_goal")
+    roll = learning_episode(cfg, run_dir, 0, episode, make_env(cfg, game))
+    rec = _records(run_dir)
+    assert roll.steps == rec["steps"][episode] and len(roll.positions) == roll.steps + 1
+    assert roll.done == (not rec["truncated"][episode])
+    # agents move one cell at most per step, on free cells, and start where the game starts them
+    assert np.abs(np.diff(roll.positions, axis=0)).sum(axis=2).max() <= 1
+    assert game.free[roll.positions[..., 0], roll.positions[..., 1]].all()
+    assert (roll.positions[0] == game.cell_rc[game.starts]).all()
+    assert (roll.positions[-1] == game.cell_rc[game.goals]).all() == roll.done
+    assert len(roll.frames) == roll.steps + 1
+
+
+def test_tracing_an_episode_changes_no_record():
+    from deepcq.envs.game import maze_game
+    from deepcq.methods import get_method
+    from deepcq.params import Params, Prelearn
+    from deepcq.tabular.learner import CQLearner, prelearn
+
+    game = maze_game("isr")
+    params = Params(prelearn=Prelearn(episodes=500))
+    pre = prelearn(game, params.prelearn, 0)
+    plain = CQLearner(game, get_method("gpcq"), params, pre, 3).train(60)
+    traced = CQLearner(game, get_method("gpcq"), params, pre, 3)
+    out = traced.train(60, chunk=25, trace_episode=40)
+    for field in ("steps", "truncated", "collisions", "returns", "augmented"):
+        assert np.array_equal(getattr(plain, field), getattr(out, field)), field
+    tr = traced.trace
+    assert len(tr.info) == out.steps[40] and np.allclose(tr.reward.sum(axis=0), out.returns[40])
+
+
+def test_the_episode_printout_and_animation(run_dir, tmp_path):
+    gif = tmp_path / "episode.gif"
+    proc = evaluate(str(run_dir), "--episode", "2", "--gif", str(gif))
+    assert proc.returncode == 0, proc.stderr
+    steps = _records(run_dir)["steps"][2]
+    assert "learning episode 2" in proc.stdout and f"steps: {steps} " in proc.stdout
+    assert proc.stdout.count("\nstep ") == steps
+    with Image.open(gif) as im:
+        assert im.n_frames == steps + 1
+
+
+def test_an_episode_that_cannot_be_replayed_is_one_line(run_dir, tmp_path):
+    import shutil
+
+    changed = tmp_path / "changed"
+    shutil.copytree(run_dir, changed)
+    cfg = (changed / "config.yaml").read_text()
+    (changed / "config.yaml").write_text(cfg.replace("epsilon: 0.1", "epsilon: 0.3", 1))
+    cases = [(run_dir, "1500", "outside trial 0's episodes 0..1499"), (run_dir, "-1", "outside"),
+             (changed, "900", "does not reproduce its records")]
+    for d, episode, expected in cases:
+        proc = evaluate(str(d), "--episode", episode, "--quiet")
+        err = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(err) == 1 and expected in err[0], proc.stderr

@@ -303,7 +303,8 @@ def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match
                 partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n):
     """docs/behaviour.md 5 step 2 for agent ``k`` once its matches are known: epsilon-greedy (or greedy with
     G) on ``Q_k`` without a match, epsilon-greedy on one matched pair's ``Q_aug`` otherwise (which one:
-    rule ``partner``, :func:`pick_partner`).  Every matched pair counts one more update (step 6)."""
+    rule ``partner``, :func:`pick_partner`).  Every matched pair counts one more update (step 6).
+    Returns the match acted on, or -1 (``Q_k``, or an exploratory action)."""
     n_actions = q.shape[2]
     was_greedy[k] = False
     if n_match[k] == 0:
@@ -312,24 +313,27 @@ def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match
             was_greedy[k] = True
         else:
             actions[k] = rand_int(n_actions, rng)
-        return
+        return -1
+    chosen = -1
     if uniform(rng) < epsilon:
         actions[k] = rand_int(n_actions, rng)
     else:
-        m = pick_partner(partner, k, s, pos, cell_rc, er, n_match, match_agent, match_row, aug_n, w2_keys, w2_rows,
-                         w2_buf, w2_n, rng)
-        actions[k] = greedy(aug_q[match_row[k, m]])
+        chosen = pick_partner(partner, k, s, pos, cell_rc, er, n_match, match_agent, match_row, aug_n, w2_keys,
+                              w2_rows, w2_buf, w2_n, rng)
+        actions[k] = greedy(aug_q[match_row[k, chosen]])
     for m in range(n_match[k]):
         aug_n[match_row[k, m]] += 1
+    return chosen
 
 
 @njit(cache=True, inline="always")
 def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                   n_match, match_agent, match_row, rng, partner, pos, cell_rc, er, aug_n, w2_keys, w2_rows, w2_buf,
                   w2_n):
-    """docs/behaviour.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action."""
+    """docs/behaviour.md 5 steps 1-2 for a playing agent ``k``: its matches, then its action (returns
+    :func:`pick_action`'s match acted on)."""
     find_matches(k, s, aug_keys, aug_rows, aug_state_n, q.shape[1], n_match, match_agent, match_row)
-    pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
+    return pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
                 partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n)
 
 
@@ -436,6 +440,22 @@ def close_step(done, max_steps, s, prev_s, ep, ret, out_steps, out_truncated, ou
     return finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
 
 
+@njit(cache=True, inline="always")
+def trace_positions(trace_cells, t, pos, tgt):
+    """Row ``t`` of a trace: the agents' cells and the target (``cq_run``'s ``trace_cells``)."""
+    for i in range(pos.shape[0]):
+        trace_cells[t, i] = pos[i]
+    trace_cells[t, pos.shape[0]] = tgt
+
+
+@njit(cache=True, inline="always")
+def trace_action(trace_info, t, k, action, n_match, with_agent, s_l):
+    trace_info[t, k, 0] = action
+    trace_info[t, k, 1] = n_match
+    trace_info[t, k, 2] = with_agent
+    trace_info[t, k, 3] = s_l
+
+
 @njit(cache=True)
 def cq_run(
     # game
@@ -453,15 +473,23 @@ def cq_run(
     ep, pos, active, prev_s, ret,
     # per-episode outputs
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
+    # step-by-step trace of one episode (trace_ep: its index in this call; None arrays: no trace)
+    trace_ep, trace_cells, trace_info, trace_reward,
 ):
     """The CQ family's multi-agent phase (docs/behaviour.md 5), until ``end_episode`` or a table is full;
-    ``partner`` is the code of the rule choosing among several matched pairs (RANDOM: the thesis)."""
+    ``partner`` is the code of the rule choosing among several matched pairs (RANDOM: the thesis).
+
+    Episode ``trace_ep`` is traced without touching the random stream: ``trace_cells[t]`` the agents'
+    cells (and the target, last column) before step ``t``; ``trace_info[t, k]`` agent ``k``'s action (-1
+    once finished), its number of matches, the agent and ``s_l`` of the pair it acted on (-1, -1 for
+    ``Q_k`` or an exploratory action); ``trace_reward[t, k]`` its reward."""
     return _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
         partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
-        out_steps, out_truncated, out_collisions, out_returns, out_aug, loop_scratch(pos.shape[0]), no_stream(),
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
+        trace_reward, loop_scratch(pos.shape[0]), no_stream(),
     )
 
 
@@ -471,7 +499,8 @@ def _cq_loop(
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
         partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
-        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, rng,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
+        trace_reward, scratch, rng,
 ):
     n = pos.shape[0]
     n_states = q.shape[1]
@@ -482,15 +511,33 @@ def _cq_loop(
                               s, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
         if room != FINISHED:
             return room
+        t = ep[EP_T]
+        # (each trace site tests `trace_cells is not None` itself: numba then compiles the untraced
+        # call without them, at the loop's full speed)
+        if trace_cells is not None:
+            if ep[EP_INDEX] == trace_ep:
+                trace_positions(trace_cells, t, pos, tgt)
         # 1-2: matches and actions
         for k in range(n):
             if not playing(k, active, acted, n_match, actions):
+                if trace_cells is not None:
+                    if ep[EP_INDEX] == trace_ep:
+                        trace_action(trace_info, t, k, -1, 0, -1, -1)
                 continue
-            choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                          n_match, match_agent, match_row, rng, partner, pos, cell_rc, er, aug_n, w2_keys, w2_rows,
-                          w2_buf, w2_n)
+            m = choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
+                              n_match, match_agent, match_row, rng, partner, pos, cell_rc, er, aug_n, w2_keys, w2_rows,
+                              w2_buf, w2_n)
+            if trace_cells is not None:
+                if ep[EP_INDEX] == trace_ep:
+                    with_l = match_agent[k, m] if m >= 0 else -1
+                    trace_action(trace_info, t, k, actions[k], n_match[k], with_l, s[with_l] if m >= 0 else -1)
         done = take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward,
                          collided, scratch_i, scratch_b, ep, s_new)
+        if trace_cells is not None:
+            if ep[EP_INDEX] == trace_ep:
+                trace_positions(trace_cells, t + 1, pos, tgt)
+                for k in range(n):
+                    trace_reward[t, k] = reward[k] if acted[k] else 0.0
         # 3-6: detection and learning, per agent
         for k in range(n):
             if not acted[k]:

@@ -6,6 +6,7 @@ loops return when a sparse table needs more rows; the driver grows it and lets t
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -129,6 +130,26 @@ class CQState:
                 "er": self.er, "er_n": self.er_n}
 
 
+@dataclasses.dataclass
+class EpisodeTrace:
+    """One multi-agent episode step by step (``kernels.cq_run``'s trace): ``cells[t]`` the agents' cells
+    and the target (last column) before step ``t`` (``steps + 1`` rows); ``info[t, k]`` agent ``k``'s
+    action (-1 once finished), its matches, and the agent and ``s_l`` of the pair it acted on (-1, -1:
+    ``Q_k`` or exploration); ``reward[t, k]``."""
+
+    cells: np.ndarray
+    info: np.ndarray
+    reward: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, max_steps: int) -> EpisodeTrace:
+        return cls(np.full((max_steps + 1, n + 1), -1, np.int64), np.full((max_steps, n, 4), -1, np.int64),
+                   np.zeros((max_steps, n)))
+
+    def cut(self, steps: int) -> EpisodeTrace:
+        return EpisodeTrace(self.cells[: steps + 1].copy(), self.info[:steps].copy(), self.reward[:steps].copy())
+
+
 class CQLearner:
     """A CQ-family learner (docs/behaviour.md 5) on one game: its state and the compiled loop driving it."""
 
@@ -140,6 +161,7 @@ class CQLearner:
         self.t_crit = t_threshold(params.window, params.p_th)
         self.seed = seed
         self._seeded = False
+        self.trace: EpisodeTrace | None = None  # set by train(trace_episode=...)
 
     def augment(self, k: int, s_k: int, s_l: int) -> None:
         """Open the pair ``(s_k, s_l)`` of agent ``k`` by hand (a copy of ``Q_k(s_k)``), as the detector would."""
@@ -156,9 +178,12 @@ class CQLearner:
         row = sparse.lookup(st.aug_keys, st.aug_rows, kernels.aug_key(k, s_k, s_l, self.game.n_states))
         return None if row < 0 else st.aug_q[row]
 
-    def train(self, episodes: int, chunk: int = 500, progress=None) -> TrialResult:
-        """Run ``episodes`` more episodes; returns their records."""
+    def train(self, episodes: int, chunk: int = 500, progress=None, trace_episode: int = -1) -> TrialResult:
+        """Run ``episodes`` more episodes; returns their records.  With ``trace_episode`` (counted from
+        the first of these), that episode is traced step by step into :attr:`trace`, with no change to
+        the random draws or the records."""
         game, method, params, st = self.game, self.method, self.params, self.state
+        trace = EpisodeTrace.empty(game.n_agents, game.max_steps) if trace_episode >= 0 else EpisodeTrace(None, None, None)
         if not self._seeded:
             kernels.seed_rng(self.seed)
             self._seeded = True
@@ -182,6 +207,7 @@ class CQLearner:
                     st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
                     st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,
                     st.ep, st.pos, st.active, st.prev_s, st.ret, *out,
+                    trace_episode, trace.cells, trace.info, trace.reward,
                 )
                 if status == kernels.FINISHED:
                     break
@@ -192,6 +218,8 @@ class CQLearner:
         st.ep[kernels.EP_INDEX] = base + episodes
         # the loop numbers episodes from 0 within this call: make "episode opened" absolute
         st.aug_meta[used_before : st.aug_used[0], 4] += base
+        if trace_episode >= 0:
+            self.trace = trace.cut(int(out[0][trace_episode]))
         return TrialResult(*out, tables=st.tables(), wall_s=time.perf_counter() - t0)
 
 

@@ -37,6 +37,7 @@ report: $(STAMP)
 extensions: $(STAMP)
 	$(BIN)/python -m deepcq.extensions partner $(ARGS)
 	$(BIN)/python -m deepcq.extensions stop $(ARGS)
+	$(BIN)/python -m deepcq.extensions escape $(ARGS)
 
 docs: $(STAMP)
 	$(BIN)/python -m deepcq.envs.docs

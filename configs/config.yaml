@@ -18,6 +18,10 @@ gamma: 1.0
 window: 20             # detector window W
 p_th: 0.01             # detector p-value threshold
 partner: random        # which matched pair an agent acts on: random (thesis), nearest, significant, experienced
+escape: none           # GPCQwU's local minima: none (thesis) or probe (deepcq/tabular/escape.py; wU methods)
+escape_after: 500      # probe: episode of the first probe (the gaps then double)
+escape_probe: 300      # probe: episodes without wU from the prelearned Q_k
+escape_window: 100     # probe: episodes compared before and after (Welch, one-sided p < 0.05)
 rewards:
   move: -1.0
   wall: -1.0

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from deepcq.params import PARTNERS, PRELEARN_STOPS
+from deepcq.params import ESCAPES, PARTNERS, PRELEARN_STOPS
 
 
 def _is_int(v) -> bool:
@@ -43,6 +43,10 @@ RULES = {
     "window": _int_at_least(2),
     "p_th": _unit(lo_open=True, hi_open=True),
     "partner": ((lambda v: isinstance(v, str) and v in PARTNERS), f"one of {', '.join(PARTNERS)}"),
+    "escape": ((lambda v: isinstance(v, str) and v in ESCAPES), f"one of {', '.join(ESCAPES)}"),
+    "escape_after": _int_at_least(1),
+    "escape_probe": _int_at_least(1),
+    "escape_window": _int_at_least(2),
     "memory_limit": _int_at_least(1),
     "resume": _FLAG,
     "progress": _FLAG,

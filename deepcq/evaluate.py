@@ -133,6 +133,8 @@ def learning_episode(cfg: dict, run_dir: Path, trial: int, episode: int, env: Gr
     if not 0 <= episode < have:
         raise ReplayError(f"--episode {episode} is outside trial {trial}'s episodes 0..{have - 1}")
     params = make_params(cfg)
+    if params.escape != "none":
+        raise ReplayError(f"--episode does not replay escape={params.escape} runs (their probes are not traced)")
     seed = cfg["seed"] + trial
     pre_seed = seed if params.prelearn.per_trial else cfg["seed"]
     cache = Path(cfg["cache_dir"]) if cfg.get("cache_dir") else None

@@ -6,7 +6,8 @@ section of ``docs/extensions.md``.
 
 Studies (:data:`STUDIES`): ``partner`` (which matched pair an agent acts on when several match,
 docs/behaviour.md 5 step 2; the thesis's future work 3); ``stop`` (prelearning that decides its own
-length, ``prelearn.stop=auto``, docs/behaviour.md 4; future work 2).  A study is a function from the parsed
+length, ``prelearn.stop=auto``, docs/behaviour.md 4; future work 2); ``escape`` (GPCQwU's local minima,
+``escape=probe``, docs/behaviour.md 5; future work 4).  A study is a function from the parsed
 arguments to its section; its cells are normal run directories (``out/STUDY/<game>/<method>-<setting>-seed0``)
 made by :func:`deepcq.run.run` from the configuration :func:`deepcq.reproduce.cell_config` builds
 (``experiment=thesis``, the pursuit cap :data:`deepcq.reproduce.PURSUIT_MAX_STEPS`, the shared
@@ -401,6 +402,113 @@ def stop_study(args: dict) -> str:
     return "\n".join(lines)
 
 
+# -- study: GPCQwU's local minima ------------------------------------------------------------------
+
+ESCAPE_GAMES = tuple(StudyGame(g, g) for g in ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3",
+                                               *(f"pursuit{i}" for i in range(1, 8))))
+ESCAPE_METHODS = ("gpcqwu",)
+
+
+def _probes(d: Path, trials: int) -> tuple[int, int, float]:
+    """Probes run and probes whose state was kept, over a cell's trials (``table_probes`` rows), and the
+    mean steps of the probes' own episodes (those without wU)."""
+    import yaml
+
+    from deepcq.run import load_records, load_tables
+
+    length = yaml.safe_load((d / "config.yaml").read_text())["escape_probe"]
+    run = kept = 0
+    steps = []
+    for i in range(trials):
+        probes, rec = load_tables(d, i)["probes"], load_records(d, i)
+        run, kept = run + len(probes), kept + int(probes[:, 1].sum())
+        steps += [rec["steps"][at:at + length] for at in probes[:, 0]]
+    return run, kept, float(np.concatenate(steps).mean()) if steps else float("nan")
+
+
+def escape_study(args: dict) -> str:
+    """``escape=probe`` against the thesis's GPCQwU on every game; returns the section."""
+    from deepcq.claims import MIN_STEPS
+
+    # every trial keeps its tables: they hold the probes' log
+    cells = run_cells(args, "escape", {"none": ["escape=none"], "probe": ["escape=probe", "save_tables=all"]})
+    stats = {(m, g.label, e): cell_stats(cell_dir(args["out"], "escape", g.label, m, e)) for m, g, e in cells}
+    games = [g for g in args["all_games"] if g.label in args["games"]]
+    n_tests = len(games) * len(args["methods"])
+    runs = invocations(args, "escape")
+    produced = "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
+                         f"{r['finished']})" for r in runs) or "no logged invocation (every cell was found finished)"
+    lines = [
+        "## GPCQwU's local minima (thesis future work 4)", "",
+        "**Question.** On CIT the tabular GPCQwU settles on a 24-step route in every trial (the thesis: 24 too) "
+        "although the joint minimum is 13 and GPCQ averages about 16. Why, and can it be escaped without losing what "
+        "wU gives elsewhere (the minimum on ISR and CMU, no spread on pursuit 4-7)?", "",
+        "**Why** (one trial traced with `python -m deepcq.evaluate RUN --episode E` and the final greedy rollout, "
+        "commands below). The two agents swap ends of the maze, and their shortest routes share one corridor. With wU "
+        "every unaugmented step updates `Q_k`. The first episodes are chaotic: in trial 0 the first 40 run 21-332 "
+        "steps, with up to 25 collisions each. `Q_k` learns those collisions before 20 differing rewards fill a "
+        "stage-1 window. By episode 292 agent 1 keeps to a 23-step route round the other side; agent 2 keeps its "
+        "10-step route with 6 pairs, and agent 1 has none. `Q_k` sees only the agent's own state, so the only "
+        "avoidance it can express is another fixed route. The meeting states are then never visited again and no "
+        "pair opens, so the detour is kept for good. GPCQ (no wU) opens about 22 pairs per agent there instead: its "
+        "agent 1 waits beside the corridor for agent 2 and arrives in 14 steps.", "",
+        "**The escape** `escape=probe` (deepcq/tabular/escape.py; docs/behaviour.md 5, \"Escape\"). At episode "
+        "`escape_after` (500), and then after each doubled gap, it copies the learner's state. It puts every `Q_k` "
+        "back to its prelearned values and runs `escape_probe` (300) episodes without wU, so that the meetings "
+        "happen again and the detector opens their pairs. Then it runs `escape_window` (100) episodes with wU. It "
+        "keeps the probe's state only if those episodes are shorter than the 100 before the probe, by Welch's "
+        "one-sided t-test at p < 0.05; otherwise it goes back to the copy. A probe that finds nothing better "
+        "therefore costs only its own episodes, which count in the records like any others. A probe and its window "
+        "must end 100 episodes before the last, so at most 4 probes fit in 10,000 episodes. Only methods with wU "
+        "take the option; other methods, or `backend=mlp`, get one line and exit 2.", "",
+        f"Produced by: {produced}. Protocol: reproduce's cells (`experiment=thesis`: 10,000 prelearning episodes "
+        "shared by the trials, 10,000 episodes, trial i seeded i)"
+        + (f" with the overrides `{' '.join(args['extra'])}`" if args["extra"] else "")
+        + f"; pursuit episodes capped at {PURSUIT_MAX_STEPS:,} steps as in docs/results.md; "
+        f"{args['trials']} trials per cell. Ratio: mean steps with the probe / without, with a 95 % bootstrap "
+        f"interval over trials. p: Welch's t-test of the trials' final means (`–`: both constant). **Bold**: "
+        f"p < {ALPHA} / {n_tests} (Bonferroni). At the minimum: trials whose final mean is within half a step of the "
+        "joint minimum. Probes: run / kept, summed over trials; their episodes' mean steps (without wU, from the "
+        "prelearned `Q_k`).", "",
+        "| game | minimum | gpcqwu | gpcqwu, escape=probe | ratio | p | at the minimum (none / probe) | probes run / kept | steps of probe episodes | pairs (none / probe) |",
+        "|---|---|---|---|---|---|---|---|---|---|"]
+    verdicts = {}
+    for g in games:
+        for m in args["methods"]:
+            a, b = stats[(m, g.label, "none")], stats[(m, g.label, "probe")]
+            c = verdicts[g.label] = _against_random(a, b, ALPHA / max(n_tests, 1))
+            low = MIN_STEPS.get(g.label)
+            near = [int((x["final"].mean(axis=1) <= low + 0.5).sum()) for x in (a, b)] if low is not None else None
+            at = "–" if near is None else f"{near[0]} / {near[1]}"
+            run, kept, probe_steps = _probes(cell_dir(args["out"], "escape", g.label, m, "probe"), b["trials_done"])
+            p_txt = f"**{_fmt_p(c['p'])}**" if c["verdict"] in ("fewer", "more") else _fmt_p(c["p"])
+            lines.append(f"| {g.label} | {low if low is not None else '–'} | {_num(a['steps_mean'])} ± "
+                         f"{_num(a['steps_std'])} | {_num(b['steps_mean'])} ± {_num(b['steps_std'])} | "
+                         f"{c['ratio']:.2f} ({c['lo']:.2f}-{c['hi']:.2f}) | {p_txt} | {at} | {run} / {kept} | "
+                         f"{_num(probe_steps)} | {a['pairs'].mean():.1f} / {b['pairs'].mean():.1f} |")
+    by = {v: [f"{g} ({c['ratio']:.2f}x)" for g, c in verdicts.items() if c["verdict"] == v]
+          for v in ("fewer", "more", "same", "identical")}
+    lines += ["", "**Evidence** (counted from the table, at the bold level).", "",
+              f"- Fewer steps with the probe on {len(by['fewer'])} of {n_tests} games"
+              + (f" ({'; '.join(by['fewer'])})" if by["fewer"] else "")
+              + f"; more on {len(by['more'])}" + (f" ({'; '.join(by['more'])})" if by["more"] else "")
+              + f"; no difference at that level on {len(by['same'])}"
+              + (f" ({'; '.join(by['same'])})" if by["same"] else "")
+              + f"; the same last 100 episodes and pairs in every trial on {len(by['identical'])}"
+              + (f" ({'; '.join(by['identical'])})" if by["identical"] else "") + ".",
+              "- Where no probe was kept, the trials end as GPCQwU's do; the probes' own episodes (the column "
+              "above) count in the records but end before the last 100.",
+              "- Where it does not help: the probe finds the waiting solution only where GPCQ's pairs find it. It "
+              "cannot do better than GPCQ's detection, and one kept probe can still lose later: a state that was "
+              "better over its 100-episode window may drift afterwards.", "",
+              "Trace commands: `python train.py method=gpcqwu env=cit trials=3 hydra.run.dir=outputs/trace/cit-wu` "
+              "(its `episodes.csv` has the per-episode steps and returns quoted above), then "
+              "`python -m deepcq.evaluate outputs/trace/cit-wu` (the 24-step greedy route and its pairs) and "
+              "`python -m deepcq.evaluate outputs/trace/cit-wu --episode 3` (an early, chaotic episode); the same two "
+              "with `method=gpcq` and `outputs/trace/cit-gpcq` for GPCQ's waiting agent."]
+    return "\n".join(lines)
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
     """A study: the function that runs it and returns its section, its games and methods, and the run
@@ -413,7 +521,8 @@ class Study:
 
 
 STUDIES = {"partner": Study(partner_study, PARTNER_GAMES, PARTNER_METHODS, "partner"),
-           "stop": Study(stop_study, STOP_GAMES, STOP_METHODS, "prelearn.stop")}
+           "stop": Study(stop_study, STOP_GAMES, STOP_METHODS, "prelearn.stop"),
+           "escape": Study(escape_study, ESCAPE_GAMES, ESCAPE_METHODS, "escape")}
 
 
 # -- command line --------------------------------------------------------------------------------

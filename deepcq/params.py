@@ -7,6 +7,11 @@ import dataclasses
 #: rules for the partner an agent acts on when several augmented pairs match (docs/behaviour.md 5 step 2);
 #: the position is the rule's code in the compiled loops (deepcq.tabular.kernels.RANDOM, ...)
 PARTNERS = ("random", "nearest", "significant", "experienced")
+#: escapes from the local minima wU's updates of ``Q_k`` can leave (:mod:`deepcq.tabular.escape`;
+#: docs/behaviour.md 5, "Escape"): none (the thesis) or probe
+ESCAPES = ("none", "probe")
+#: the run settings of the escape (top-level keys of the run config, fields of :class:`Params`)
+ESCAPE_KEYS = ("escape", "escape_after", "escape_probe", "escape_window")
 #: how prelearning decides its length: the thesis's fixed ``episodes``, or ``auto`` (stop once the tables
 #: CQ uses have converged, :mod:`deepcq.tabular.convergence`; ``episodes`` is then the cap)
 PRELEARN_STOPS = ("fixed", "auto")
@@ -39,6 +44,10 @@ class Params:
     window: int = 20
     p_th: float = 0.01
     partner: str = "random"  # the thesis draws the matched pair uniformly
+    escape: str = "none"  # the thesis; probe: deepcq.tabular.escape (wU methods)
+    escape_after: int = 500  # probe: the episode of the first probe (the gaps then double)
+    escape_probe: int = 300  # probe: episodes without wU from the prelearned Q_k
+    escape_window: int = 100  # probe: episodes compared before and after
     prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)
 
     def __post_init__(self):
@@ -72,6 +81,13 @@ def check_params(p, prefix: str = "") -> None:
         raise ValueError(f"p_th must be in (0, 1), got {p.p_th!r}")
     if hasattr(p, "partner") and p.partner not in PARTNERS:
         raise ValueError(f"partner must be one of {', '.join(PARTNERS)}, got {p.partner!r}")
+    if hasattr(p, "escape"):
+        if p.escape not in ESCAPES:
+            raise ValueError(f"escape must be one of {', '.join(ESCAPES)}, got {p.escape!r}")
+        for name in ("escape_after", "escape_probe", "escape_window"):
+            value = getattr(p, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < (2 if name == "escape_window" else 1):
+                raise ValueError(f"{name} must be an integer >= {2 if name == 'escape_window' else 1}, got {value!r}")
     if hasattr(p, "stop"):
         if p.stop not in PRELEARN_STOPS:
             raise ValueError(f"{prefix}stop must be one of {', '.join(PRELEARN_STOPS)}, got {p.stop!r}")

@@ -30,7 +30,7 @@ from deepcq.config_check import check_values, flatten
 from deepcq.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
-from deepcq.params import AUTO_FIELDS, Params, Prelearn
+from deepcq.params import AUTO_FIELDS, ESCAPE_KEYS, Params, Prelearn
 from deepcq.results import DAMAGED, TrialResult
 
 RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
@@ -42,7 +42,8 @@ LAST = 100  # episodes that make up the thesis's final statistics
 #: before the key); None: settings that change no run of the methods there were before them (the
 #: deep family's), compared as the resumed run's own values
 ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
-              "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None}
+              "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None,
+              "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100}
 
 
 ConfigError = rundir.ConfigError
@@ -101,6 +102,7 @@ def make_params(cfg: dict) -> Params:
     return Params(
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
         window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
+        **{k: cfg[k] for k in ESCAPE_KEYS if k in cfg},
         prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", *AUTO_FIELDS)
                              if k in pre}),
     )
@@ -117,6 +119,12 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
         method = get_method(cfg["method"]["name"])
         params = make_params(cfg)
         game = make_game(cfg["env"], cfg["max_steps"], cfg.get("rewards"))
+        if params.escape != "none" and not method.update_unaugmented:
+            raise ValueError(f"escape={params.escape} applies to methods that update Q_k (wU: gpcqwu); "
+                             f"{method.name} does not")
+        if params.escape != "none" and cfg["backend"]["name"] != "tabular":
+            raise ValueError(f"escape={params.escape} is built for backend=tabular only, "
+                             f"not backend={cfg['backend']['name']}")
         # e.g. JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
         backend.check_fits(game, method, backend.check(cfg))
     except (ValueError, KeyError, TypeError) as exc:

@@ -158,6 +158,7 @@ class CQLearner:
             raise ValueError(f"{method.name} is not a CQ-family method")
         self.game, self.method, self.params = game, method, params
         self.state = CQState(game, pre, params.window)
+        self.prelearned_q = pre.q  # escape=probe starts its probes from these
         self.t_crit = t_threshold(params.window, params.p_th)
         self.seed = seed
         self._seeded = False
@@ -227,7 +228,12 @@ def run_cq(game: Game, method: Method, params: Params, pre: Prelearned, seed: in
            chunk: int = 500, progress=None) -> TrialResult:
     """The multi-agent phase of a CQ-family method (docs/behaviour.md 5)."""
     episodes = params.budget("cq") if episodes is None else episodes
-    return CQLearner(game, method, params, pre, seed).train(episodes, chunk=chunk, progress=progress)
+    learner = CQLearner(game, method, params, pre, seed)
+    if params.escape == "probe":
+        from deepcq.tabular.escape import train_with_probes
+
+        return train_with_probes(learner, episodes, chunk=chunk, progress=progress)[0]
+    return learner.train(episodes, chunk=chunk, progress=progress)
 
 
 def joint_table_shape(game: Game, family: str) -> tuple[int, ...]:

@@ -45,9 +45,9 @@ cache_dir: null        # prelearned tables cache; null: .cache/prelearn under th
 
 hydra:
   run:
-    dir: outputs/${experiment.name}/${env.name}/${method.name}-${backend.name}-seed${seed}
+    dir: outputs/${experiment.name}/${env.name}/${run_name:${method.name},${backend.name},${seed}}
   sweep:
     dir: outputs/${experiment.name}
-    subdir: ${env.name}/${method.name}-${backend.name}-seed${seed}
+    subdir: ${env.name}/${run_name:${method.name},${backend.name},${seed}}
   job:
     chdir: false

@@ -13,6 +13,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
+from deepcq.rundir import run_name
+
 
 def thesis_tables() -> dict:
     """The thesis's figures (copied from the project's spec; source: the thesis's tables 4.3-5.3)."""
@@ -27,7 +29,7 @@ Results = dict  # {(method, game): summary}
 def load_results(out_dir: str | Path) -> Results:
     """Every ``<game>/<method>-tabular-seed*/summary.json`` under ``out_dir``."""
     results = {}
-    for path in sorted(Path(out_dir).glob("*/*-tabular-seed*/summary.json")):
+    for path in sorted(Path(out_dir).glob(f"*/{run_name('*', 'tabular', '*')}/summary.json")):
         s = json.loads(path.read_text())
         results[(s["method"], path.parent.parent.name)] = s
     return results

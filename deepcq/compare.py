@@ -34,6 +34,7 @@ import numpy as np
 from deepcq import figures
 from deepcq import io as dio
 from deepcq.claims import MIN_STEPS, thesis_tables
+from deepcq.rundir import run_name
 from deepcq.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, launch, make_executor,
                               parse_grid_args)
 
@@ -46,7 +47,7 @@ BOOTSTRAP = 2000  # resamples of the trials for the ratio's interval
 
 
 def run_dir(out: Path, method: str, game: str, backend: str, seed: int = 0) -> Path:
-    return out / game / f"{method}-{backend}-seed{seed}"
+    return out / game / run_name(method, backend, seed)
 
 
 def source_dir(args: dict, method: str, game: str, backend: str) -> Path:
@@ -151,7 +152,7 @@ def write_docs(args: dict) -> Path:
               "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = {g: i for i, g in enumerate(GAMES)}
-    found = sorted((p for p in out.glob("*/*-mlp-seed0/summary.json") if p.parent.parent.name in order),
+    found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}/summary.json") if p.parent.parent.name in order),
                    key=lambda p: (order[p.parent.parent.name], p.parent.name))
     figs, thesis = [], thesis_tables()
     for path in found:

@@ -31,6 +31,7 @@ import numpy as np
 
 from deepcq import io as dio
 from deepcq.reproduce import PURSUIT_MAX_STEPS, split_key_values
+from deepcq.rundir import run_name
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = "extensions.md"
@@ -67,7 +68,7 @@ def generated(size: int, n_agents: int, max_trials: int) -> StudyGame:
 # -- running cells -------------------------------------------------------------------------------
 
 def cell_dir(out: Path, study: str, game: str, method: str, setting: str, seed: int = 0) -> Path:
-    return Path(out) / study / game / f"{method}-{setting}-seed{seed}"
+    return Path(out) / study / game / run_name(method, setting, seed)
 
 
 def run_cell(study: str, method: str, game: StudyGame, setting: list[str], label: str, trials: int, out: str,

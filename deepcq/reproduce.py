@@ -44,6 +44,7 @@ from typing import Callable, Iterable
 
 from deepcq import io as dio
 from deepcq.methods import BASELINES, CQ_FAMILY
+from deepcq.rundir import run_name
 
 ROOT = Path(__file__).resolve().parents[1]
 MAZES = ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3")
@@ -78,7 +79,7 @@ def cell_config(method: str, game: str, trials: int, extra: list[str], pursuit_m
 
 
 def cell_dir(out: Path, method: str, game: str, seed: int = 0) -> Path:
-    return out / game / f"{method}-tabular-seed{seed}"
+    return out / game / run_name(method, "tabular", seed)
 
 
 def is_done(run_dir: Path, trials: int) -> bool:

@@ -21,6 +21,13 @@ LOGS = "logs"  # deepcq.loggers writes under it
 RESULT_FILES = ("summary.json", "episodes.csv", GAME_STAMP)
 
 
+def run_name(method: str, variant: str, seed: int | str) -> str:
+    """The one spelling of a run directory's name, ``<method>-<variant>-seed<seed>`` (variant: the
+    backend, or a study's setting; configs/config.yaml's ``hydra.run.dir`` through the ``run_name``
+    resolver); ``"*"`` parts make the glob that finds such runs."""
+    return f"{method}-{variant}-seed{seed}"
+
+
 class ConfigError(ValueError):
     """A bad configuration value or an unusable run directory; the message is one line."""
 

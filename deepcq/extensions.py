@@ -114,6 +114,21 @@ def invocations(args: dict, study: str) -> list[dict]:
     return [r for r in runs if r["study"] == study]
 
 
+def produced_by(args: dict, study: str) -> str:
+    """The study's logged invocations, with their wall times and dates, as the page prints them."""
+    return "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
+                     f"{r['finished']})" for r in invocations(args, study)) \
+        or "no logged invocation (every cell was found finished)"
+
+
+def study_cells(args: dict, study: str, settings: dict[str, list[str]]) -> tuple[list, dict, list[StudyGame]]:
+    """Run the study's cells (:func:`run_cells`); returns them, their :func:`cell_stats` by
+    ``(method, game label, setting)``, and the games chosen."""
+    cells = run_cells(args, study, settings)
+    stats = {(m, g.label, x): cell_stats(cell_dir(args["out"], study, g.label, m, x)) for m, g, x in cells}
+    return cells, stats, [g for g in args["all_games"] if g.label in args["games"]]
+
+
 def cell_stats(d: Path) -> dict:
     """A cell's summary (docs/behaviour.md 6) with its per-trial final steps and pairs opened (all agents)."""
     from deepcq.compare import final_steps
@@ -164,9 +179,7 @@ def partner_study(args: dict) -> str:
     """Every partner rule against the thesis's ``random`` on every cell; returns the section."""
     from deepcq.params import PARTNERS
 
-    cells = run_cells(args, "partner", {p: [f"partner={p}"] for p in PARTNERS})
-    stats = {(m, g.label, p): cell_stats(cell_dir(args["out"], "partner", g.label, m, p)) for m, g, p in cells}
-    games = [g for g in args["all_games"] if g.label in args["games"]]
+    cells, stats, games = study_cells(args, "partner", {p: [f"partner={p}"] for p in PARTNERS})
     rules = [p for p in PARTNERS if p != "random"]
     n_tests = len(games) * len(args["methods"]) * len(rules)
     compared = {(m, g.label, p): _against_random(stats[(m, g.label, "random")], stats[(m, g.label, p)],
@@ -212,9 +225,7 @@ def _against_random(base: dict, s: dict, alpha: float) -> dict:
 
 
 def _partner_intro(args: dict, games: list[StudyGame], stats: dict, n_tests: int) -> list[str]:
-    runs = invocations(args, "partner")
-    produced = "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
-                         f"{r['finished']})" for r in runs) or "no logged invocation (every cell was found finished)"
+    produced = produced_by(args, "partner")
     learn_min = sum(s["learn_wall_s"] for s in stats.values()) / 60
     reduced = [g for g in games if g.max_trials is not None and g.max_trials < args["trials"]]
     generated_cap = (f", the generated mazes' (`env=generated env.size=12`, maze seed 0, goal mode swap) at "
@@ -335,13 +346,9 @@ STOP_VERDICT = (
 def stop_study(args: dict) -> str:
     """``prelearn.stop=auto`` against the thesis's fixed 10,000 episodes; returns the section."""
     settings = {"fixed": ["prelearn.stop=fixed"], "auto": ["prelearn.stop=auto"]}
-    cells = run_cells(args, "stop", settings)
-    stats = {(m, g.label, s): cell_stats(cell_dir(args["out"], "stop", g.label, m, s)) for m, g, s in cells}
-    games = [g for g in args["all_games"] if g.label in args["games"]]
+    cells, stats, games = study_cells(args, "stop", settings)
     n_tests = len(games) * len(args["methods"])
-    runs = invocations(args, "stop")
-    produced = "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
-                         f"{r['finished']})" for r in runs) or "no logged invocation (every cell was found finished)"
+    produced = produced_by(args, "stop")
     reduced = [g for g in games if g.max_trials is not None and g.max_trials < args["trials"]]
     lines = [
         "## Prelearning that stops itself (thesis future work 2)", "",
@@ -432,13 +439,9 @@ def escape_study(args: dict) -> str:
     from deepcq.claims import MIN_STEPS
 
     # every trial keeps its tables: they hold the probes' log
-    cells = run_cells(args, "escape", {"none": ["escape=none"], "probe": ["escape=probe", "save_tables=all"]})
-    stats = {(m, g.label, e): cell_stats(cell_dir(args["out"], "escape", g.label, m, e)) for m, g, e in cells}
-    games = [g for g in args["all_games"] if g.label in args["games"]]
+    cells, stats, games = study_cells(args, "escape", {"none": ["escape=none"], "probe": ["escape=probe", "save_tables=all"]})
     n_tests = len(games) * len(args["methods"])
-    runs = invocations(args, "escape")
-    produced = "; ".join(f"`{r['command']}` ({r['wall_s'] / 60:.1f} min on {r['jobs']} jobs, {r['cells_run']} cells, "
-                         f"{r['finished']})" for r in runs) or "no logged invocation (every cell was found finished)"
+    produced = produced_by(args, "escape")
     lines = [
         "## GPCQwU's local minima (thesis future work 4)", "",
         "**Question.** On CIT the tabular GPCQwU settles on a 24-step route in every trial (the thesis: 24 too) "

@@ -110,13 +110,15 @@ def trial_curves(d: Path, block: int = 100) -> np.ndarray:
     return np.array(rows)
 
 
-def prelearn_engine(d: Path) -> str:
-    """The neural prelearning engine of the mlp run ``d``, from its ``config.yaml`` (``torch`` for runs
-    made before ``backend.prelearn_engine`` existed)."""
+def backend_setting(d: Path, key: str):
+    """Setting ``backend.<key>`` of the mlp run ``d``, from its ``config.yaml``; for a run made before the
+    key existed, what it ran (``run.ADDED_KEYS``: e.g. the torch prelearning engine, exact ties)."""
     from omegaconf import OmegaConf
 
+    from deepcq.run import ADDED_KEYS
+
     backend = OmegaConf.to_container(OmegaConf.load(d / "config.yaml")).get("backend", {})
-    return backend.get("prelearn_engine", "torch")
+    return backend.get(key, ADDED_KEYS[f"backend.{key}"])
 
 
 def thesis_steps(thesis: dict, method: str, game: str):
@@ -147,10 +149,11 @@ def write_docs(args: dict) -> Path:
               f"the trials of each backend ({BOOTSTRAP:,} resamples). Truncated: share of the last 100 episodes "
               "capped, tabular / mlp. Prelearning: the mlp run's `backend.prelearn_engine` (runs made before the "
               "setting existed used the torch engine, the only one then: rerun them with "
-              "`backend.prelearn_engine=torch`).", "",
+              "`backend.prelearn_engine=torch`). Ties: its `backend.tie_tolerance` (0: `Q_k`'s exact argmax; "
+              "docs/neural.md, \"Ties\").", "",
               "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
-              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning | ties |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = {g: i for i, g in enumerate(GAMES)}
     found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}/summary.json") if p.parent.parent.name in order),
                    key=lambda p: (order[p.parent.parent.name], p.parent.name))
@@ -170,7 +173,8 @@ def write_docs(args: dict) -> Path:
             f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
-            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | {prelearn_engine(path.parent)} |")
+            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | "
+            f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'tie_tolerance'):g} |")
         name = f"compare_{game}_{method}.png"
         curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
                                                             ("mlp", trial_curves(path.parent)))}

@@ -327,3 +327,20 @@ def test_torchrl_stays_quiet_unless_asked():
     asked = subprocess.run([sys.executable, "-c", code], env={**env, "RL_LOGGING_LEVEL": "INFO"},
                            capture_output=True, text=True, timeout=120)
     assert quiet.stdout.split()[-1] == "30" and asked.stdout.split()[-1] == "20", quiet.stderr + asked.stderr
+
+
+def test_tie_tolerance_takes_the_lowest_action_within_it_of_the_maximum():
+    """backend.tie_tolerance (docs/neural.md, "Ties"): a network's near-ties fall as the table's exact
+    ones do (the lowest action); 0 is the exact argmax, as the tabular learner acts."""
+    from deepcq.tabular.kernels import greedy, greedy_within
+
+    row = np.array([-3.02, -3.0, -5.0, -3.4])
+    assert greedy(row) == greedy_within(row, 0.0) == 1
+    assert greedy_within(row, 0.05) == 0
+    assert greedy_within(row, 0.01) == 1
+    assert greedy_within(np.array([-4.0, -3.0, -3.3, -3.2]), 0.5) == 1  # -4 is not within 0.5 of -3
+
+
+def test_a_negative_tie_tolerance_is_one_line():
+    with pytest.raises(ValueError, match=r"^backend.tie_tolerance must be a number >= 0, got -0.1$"):
+        MLPConfig(tie_tolerance=-0.1)

@@ -281,6 +281,7 @@ class BatchedCQ:
                 g.nbr, g.cell_rc, g.height, g.width, starts, g.goals, g.target, g.random_placement, g.rewards,
                 g.max_steps, m.greedy, m.pessimistic, m.break_deadlock, m.update_unaugmented,
                 self.params.epsilon, self.t_crit, episodes, cfg.train_every, self.params.partner_code,
+                cfg.tie_tolerance,
                 self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
                 self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n, self.aug_n,
                 self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,

@@ -140,7 +140,7 @@ def forward_scratch(sizes_a, sizes_b):
 def cq_segments(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
-    epsilon, t_crit, end_episode, step_budget, partner,
+    epsilon, t_crit, end_episode, step_budget, partner, tie_tol,
     q, er, er_n, w1_buf, w1_n,
     aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
     w2_keys, w2_rows, w2_buf, w2_n, w2_used,
@@ -154,7 +154,7 @@ def cq_segments(
     (budget reached), FINISHED (``end_episode`` episodes done) or NEED_AUG_ROWS / NEED_W2_ROWS (a
     table must grow before the trial can go on; call again after growing).  Every array has the
     trial (or network ``b * n + k``) first; ``partner`` is the tabular backend's code of the rule
-    choosing among several matched pairs."""
+    choosing among several matched pairs, ``tie_tol`` the ``tie_tolerance`` of ``Q_k``'s greedy action."""
     h, h2, v = forward_scratch(q_sizes, t_sizes)
     n = pos.shape[1]
     scratch = loop_scratch(n)
@@ -164,7 +164,7 @@ def cq_segments(
         status[b] = _cq_segment_loop(
             nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
             sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode,
-            step_budget, partner, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b], aug_rows[b], aug_q[b],
+            step_budget, partner, tie_tol, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b], aug_rows[b], aug_q[b],
             aug_meta[b], aug_used[b], aug_state_n[b], aug_n[b], w2_keys[b], w2_rows[b], w2_buf[b], w2_n[b], w2_used[b],
             ep[b], pos[b], active[b], prev_s[b], ret[b], rng[b],
             act, onehot, own, other, b * n, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets[b], off_tgt[b], aug_tgt[b],
@@ -194,7 +194,7 @@ def _record(rep, rep_n, c0, c1, c2, c3, c4, c5, c6, c7):
 def _cq_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
-        partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
+        partner, tie_tol, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret, rng,
         act, onehot, own, other, g0, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
         rep_aug, rep_aug_n, rep_own, rep_own_n,
@@ -225,7 +225,7 @@ def _cq_segment_loop(
                 for a in range(4):
                     aug_q[row, a] = v[a] + offsets[row, a]
             pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
-                        partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n)
+                        partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n, tie_tol)
         done = take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward,
                          collided, scratch_i, scratch_b, ep, s_new)
         ep[EP_SEG] += 1

@@ -55,6 +55,18 @@ def greedy(q):
 
 
 @njit(cache=True, inline="always")
+def greedy_within(q, tol):
+    """Lowest action index among those within ``tol`` of the maximum (``tol`` 0: :func:`greedy`)."""
+    if tol <= 0.0:
+        return greedy(q)
+    top = q[greedy(q)]
+    for a in range(q.shape[0]):
+        if q[a] >= top - tol:
+            return a
+    return 0
+
+
+@njit(cache=True, inline="always")
 def row_max(q):
     """The largest action value (``np.max`` needs reference counting in some layouts)."""
     best = q[0]
@@ -300,16 +312,18 @@ def pick_partner(partner, k, s, pos, cell_rc, er, n_match, match_agent, match_ro
 
 @njit(cache=True, inline="always")
 def pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
-                partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n):
+                partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n, tie_tol):
     """docs/behaviour.md 5 step 2 for agent ``k`` once its matches are known: epsilon-greedy (or greedy with
     G) on ``Q_k`` without a match, epsilon-greedy on one matched pair's ``Q_aug`` otherwise (which one:
     rule ``partner``, :func:`pick_partner`).  Every matched pair counts one more update (step 6).
+    ``tie_tol`` > 0 (the mlp backend's ``tie_tolerance``): ``Q_k``'s greedy action is the lowest one
+    within it of the maximum, as the table's exact ties fall (:func:`greedy_within`).
     Returns the match acted on, or -1 (``Q_k``, or an exploratory action)."""
     n_actions = q.shape[2]
     was_greedy[k] = False
     if n_match[k] == 0:
         if sw_greedy or uniform(rng) >= epsilon:
-            actions[k] = greedy(q[k, s[k]])
+            actions[k] = greedy_within(q[k, s[k]], tie_tol)
             was_greedy[k] = True
         else:
             actions[k] = rand_int(n_actions, rng)
@@ -334,7 +348,7 @@ def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, ep
     :func:`pick_action`'s match acted on)."""
     find_matches(k, s, aug_keys, aug_rows, aug_state_n, q.shape[1], n_match, match_agent, match_row)
     return pick_action(k, s, q, aug_q, sw_greedy, epsilon, actions, was_greedy, n_match, match_row, rng,
-                partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n)
+                partner, pos, cell_rc, er, match_agent, aug_n, w2_keys, w2_rows, w2_buf, w2_n, 0.0)
 
 
 @njit(cache=True, inline="always")

@@ -344,3 +344,65 @@ def test_tie_tolerance_takes_the_lowest_action_within_it_of_the_maximum():
 def test_a_negative_tie_tolerance_is_one_line():
     with pytest.raises(ValueError, match=r"^backend.tie_tolerance must be a number >= 0, got -0.1$"):
         MLPConfig(tie_tolerance=-0.1)
+
+
+def _offset_td(L, row, a, r, terminal, sk2, sl2, step):
+    """``backend.offset_td``'s update of pair ``row`` of agent 0 of trial 0 (the compiled function)."""
+    from deepcq.neural import kernels
+
+    h, h2, v = kernels.forward_scratch(L.qn.numba_sizes, L.trunk.numba_sizes)
+    kernels._offset_td(row, a, r, terminal, 0, sk2, sl2, step, 1.0, L.method.pessimistic, L.wu, L.q[0], L.aug_q[0],
+                       L.aug_keys[0], L.aug_rows[0], L.h_off[0], 0, L.trunk.act_code, L.onehot, L.own_np, L.other_np,
+                       L.h_q, L.qn.numba_sizes, L.h_t, L.trunk.numba_sizes, h, h2, v)
+
+
+def test_offset_td_moves_the_matched_pair_by_the_tabular_update(short):
+    """docs/neural.md, "Online offsets": Q_aug(s_k, s_l, a) moves by step x (r + max Q_next - Q_aug), with
+    Q_next the next pair's Q_aug where P bootstraps from it, else Q_k(s'_k); the other actions and
+    pairs stay; a terminal step's target is r."""
+    game, params, pre = short
+    L, _ = build_cq(game, get_method("gpcq"), params, 0, MLPConfig(**FAST), pre=pre)
+    L.open_pair(0, 4, 9)
+    L.open_pair(0, 6, 9)
+    with torch.no_grad():
+        L.offsets[L.aug_row(0, 6, 9)] -= 5.0  # Q_aug(6, 9) now differs from Q_k(6)
+    row = L.aug_row(0, 4, 9)
+    cases = [((6, 9), False, L.q_aug(0, 6, 9).max().item()),  # P: the next pair is open
+             ((6, 10), False, _q_k(L, 0, 6).max().item()),  # not open: Q_k
+             ((6, 9), True, 0.0)]  # terminal
+    for (sk2, sl2), terminal, nxt in cases:
+        before, other = L.q_aug(0, 4, 9).clone(), L.q_aug(0, 6, 9).clone()
+        L.aug_q[0, row] = before.numpy()  # the acting values of this step
+        _offset_td(L, row, 2, -1.0, terminal, sk2, sl2, 0.1)
+        after = L.q_aug(0, 4, 9)
+        want = before[2].item() + 0.1 * (-1.0 + nxt - before[2].item())
+        assert after[2].item() == pytest.approx(want, abs=1e-5)
+        assert torch.equal(after[[0, 1, 3]], before[[0, 1, 3]]) and torch.equal(L.q_aug(0, 6, 9), other)
+        assert L.aug_q[0, row, 2] == pytest.approx(want, abs=1e-5)
+
+
+def test_offset_td_is_off_by_default_and_bounded():
+    assert MLPConfig().offset_td == 0.0
+    with pytest.raises(ValueError, match=r"^backend.offset_td must be a number in \[0, 1\], got 1.5$"):
+        MLPConfig(offset_td=1.5)
+
+
+@pytest.mark.slow
+def test_claim_offset_td_breaks_the_four_agent_bd_deadlocks():
+    """docs/scaling.md: GPCQBD with networks, 4 agents on a generated 16 x 16 maze, 20 episodes capped at
+    2,000 steps: without offset_td most episodes after the first few are capped; with 0.1 few are."""
+    import subprocess
+    import sys
+
+    capped = {}
+    for step in (0.0, 0.1):
+        out = pathlib.Path(f"/tmp/deepcq-bd4-{step}")
+        proc = subprocess.run([sys.executable, "train.py", "env=generated", "env.size=16", "env.n_agents=4",
+                               "method=gpcqbd", "backend=mlp", "backend.prelearn_mode=fit", "backend.num_threads=1",
+                               f"backend.offset_td={step}", "trials=1", "episodes=20", "prelearn.episodes=3000",
+                               "max_steps=2000", "progress=false", f"hydra.run.dir={out}", "resume=false"],
+                              cwd=pathlib.Path(__file__).resolve().parents[1], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        steps = np.load(out / "trials" / "trial_000.npz")["steps"]
+        capped[step] = int((steps[3:] >= 2000).sum())
+    assert capped[0.0] >= 8 and capped[0.1] <= 3, capped

@@ -27,6 +27,7 @@ fit_steps: 20000            # prelearn_mode fit: at most this many Adam steps pe
 fit_lr: 0.01
 wu_prelearned_share: 0.5    # wU: share of each Q_k minibatch from the prelearning transitions
 lazy_cache_above: 1024
+offset_td: 0.0              # step of the tabular update applied at once to a matched pair's offset (0: none)
 tie_tolerance: 0.0          # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax)
 batch_trials: null          # trials trained together (CQ family); null: all trials of the run
 device: cpu

@@ -281,7 +281,7 @@ class BatchedCQ:
                 g.nbr, g.cell_rc, g.height, g.width, starts, g.goals, g.target, g.random_placement, g.rewards,
                 g.max_steps, m.greedy, m.pessimistic, m.break_deadlock, m.update_unaugmented,
                 self.params.epsilon, self.t_crit, episodes, cfg.train_every, self.params.partner_code,
-                cfg.tie_tolerance,
+                cfg.tie_tolerance, cfg.offset_td, self.params.gamma,
                 self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
                 self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n, self.aug_n,
                 self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,
@@ -298,7 +298,7 @@ class BatchedCQ:
             if not grew.any():
                 break
             self.status[grew] = GO
-        if self.aug_used.sum() != opened:
+        if self.aug_used.sum() != opened or self.cfg.offset_td > 0:  # offset_td writes the offsets while acting
             self._push()
 
     # -- training -------------------------------------------------------------------------------

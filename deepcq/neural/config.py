@@ -15,7 +15,7 @@ PRELEARN_ENGINES = ("compiled", "torch")
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``);
 #: ``deep`` (the iql/vdn/qmix settings) never prelearns either
 MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials", "deep",
-                    "tie_tolerance")
+                    "tie_tolerance", "offset_td")
 #: torchrl's ``distance_loss`` names, which DQNLoss and QMixerLoss take (BenchMARL: l2)
 DEEP_LOSSES = ("l2", "smooth_l1", "l1")
 
@@ -165,6 +165,7 @@ class MLPConfig:
     fit_lr: float = 0.01  # prelearn_mode fit: Adam step size
     wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
     lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
+    offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
     batch_trials: int | None = None  # trials trained together in one process (CQ family); None = all trials of the run
     device: str = "cpu"
@@ -191,6 +192,7 @@ class MLPConfig:
         c.ints(("prelearn_episodes",), lo=0, optional=True)
         c.numbers(("wu_prelearned_share",), hi=1.0, lo_open=False)
         c.numbers(("tie_tolerance",), hi=None, lo_open=False)
+        c.numbers(("offset_td",), hi=1.0, lo_open=False)
         c.flags(("zero_head", "deterministic"))
         c.buffer_holds_batch()
         object.__setattr__(self, "deep", DeepConfig.from_dict(self.deep))

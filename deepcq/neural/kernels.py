@@ -140,7 +140,7 @@ def forward_scratch(sizes_a, sizes_b):
 def cq_segments(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
-    epsilon, t_crit, end_episode, step_budget, partner, tie_tol,
+    epsilon, t_crit, end_episode, step_budget, partner, tie_tol, offset_step, gamma,
     q, er, er_n, w1_buf, w1_n,
     aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
     w2_keys, w2_rows, w2_buf, w2_n, w2_used,
@@ -154,8 +154,10 @@ def cq_segments(
     (budget reached), FINISHED (``end_episode`` episodes done) or NEED_AUG_ROWS / NEED_W2_ROWS (a
     table must grow before the trial can go on; call again after growing).  Every array has the
     trial (or network ``b * n + k``) first; ``partner`` is the tabular backend's code of the rule
-    choosing among several matched pairs, ``tie_tol`` the ``tie_tolerance`` of ``Q_k``'s greedy action."""
+    choosing among several matched pairs, ``tie_tol`` the ``tie_tolerance`` of ``Q_k``'s greedy action,
+    ``offset_step`` the ``offset_td`` step of a matched pair's offset (0: none; :func:`_offset_td`)."""
     h, h2, v = forward_scratch(q_sizes, t_sizes)
+    v2 = np.empty(4, np.float32)
     n = pos.shape[1]
     scratch = loop_scratch(n)
     for b in range(pos.shape[0]):
@@ -164,13 +166,13 @@ def cq_segments(
         status[b] = _cq_segment_loop(
             nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
             sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode,
-            step_budget, partner, tie_tol, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b], aug_rows[b], aug_q[b],
+            step_budget, partner, tie_tol, offset_step, gamma, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b], aug_rows[b], aug_q[b],
             aug_meta[b], aug_used[b], aug_state_n[b], aug_n[b], w2_keys[b], w2_rows[b], w2_buf[b], w2_n[b], w2_used[b],
             ep[b], pos[b], active[b], prev_s[b], ret[b], rng[b],
             act, onehot, own, other, b * n, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets[b], off_tgt[b], aug_tgt[b],
             rep_aug[b * n: (b + 1) * n], rep_aug_n[b * n: (b + 1) * n], rep_own[b * n: (b + 1) * n],
             rep_own_n[b * n: (b + 1) * n],
-            out_steps[b], out_truncated[b], out_collisions[b], out_returns[b], out_aug[b], scratch, h, h2, v,
+            out_steps[b], out_truncated[b], out_collisions[b], out_returns[b], out_aug[b], scratch, h, h2, v, v2,
         )
 
 
@@ -194,11 +196,11 @@ def _record(rep, rep_n, c0, c1, c2, c3, c4, c5, c6, c7):
 def _cq_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
-        partner, tie_tol, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
+        partner, tie_tol, offset_step, gamma, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret, rng,
         act, onehot, own, other, g0, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
         rep_aug, rep_aug_n, rep_own, rep_own_n,
-        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, h, h2, v,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, h, h2, v, v2,
 ):
     n = pos.shape[0]
     n_states = q.shape[1]
@@ -249,6 +251,10 @@ def _cq_segment_loop(
                     l = match_agent[k, m]
                     _record(rep_aug[k], rep_aug_n[k:k + 1], sk, s[l], a, r, s_new[k], s_new[l], term,
                             match_row[k, m])
+                    if offset_step > 0.0:
+                        _offset_td(match_row[k, m], a, r, terminal, k, s_new[k], s_new[l], offset_step, gamma,
+                                   sw_pessimistic, sw_update_unaugmented, q, aug_q, aug_keys, aug_rows, offsets,
+                                   g0, act, onehot, own, other, q_w, q_sizes, t_w, t_sizes, h, h2, v2)
             elif sw_update_unaugmented:
                 _record(rep_own[k], rep_own_n[k:k + 1], sk, a, r, s_new[k], term, 0, 0, 0)
         e = close_step(done, max_steps, s, prev_s, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
@@ -259,6 +265,35 @@ def _cq_segment_loop(
                     c += aug_state_n[i, j]
                 out_aug[e, i] = c
     return FINISHED
+
+
+@njit(cache=True, inline="always")
+def _offset_td(row, a, r, terminal, k, sk2, sl2, step, gamma, sw_pessimistic, sw_update_unaugmented, q, aug_q,
+               aug_keys, aug_rows, offsets, g0, act, onehot, own, other, q_w, q_sizes, t_w, t_sizes, h, h2, v):
+    """``backend.offset_td``: the tabular update of docs/behaviour.md 5 step 6 applied at once to the
+    matched pair's offset (``Q_aug = trunk + offset``), by ``step`` towards ``r + gamma max`` of the next
+    pair's ``Q_aug`` (P, when open) or of ``Q_k(s'_k)``; the trunk goes on learning from replay."""
+    target = r
+    if not terminal:
+        n_states = q.shape[1]
+        nxt = sparse.lookup(aug_keys, aug_rows, aug_key(k, sk2, sl2, n_states)) if sw_pessimistic else -1
+        if nxt >= 0:
+            _trunk_value(t_w, t_sizes, g0 + k, act, onehot, own, other, n_states, k, sk2, sl2, h, h2, v)
+            for b in range(4):
+                v[b] += offsets[nxt, b]
+        elif sw_update_unaugmented:  # Q_k is trained: its value now
+            _q_value(q_w, q_sizes, g0 + k, act, onehot, own, k, sk2, h, h2, v)
+        else:
+            for b in range(4):
+                v[b] = q[k, sk2, b]
+        best = v[0]
+        for b in range(1, 4):
+            if v[b] > best:
+                best = v[b]
+        target = r + gamma * best
+    delta = step * (target - aug_q[row, a])
+    offsets[row, a] += delta
+    aug_q[row, a] += delta
 
 
 @njit(cache=True, inline="always")

@@ -23,12 +23,12 @@ from numba import njit
 
 from deepcq import numba_cache
 from deepcq.envs.dynamics import joint_step_into, local_state
-from deepcq.streams import no_stream, uniform
+from deepcq.streams import no_stream
 from deepcq.tabular import sparse
-from deepcq.tabular.kernels import (EP_COLLISIONS, EP_HAS_PREV, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
-                                    NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, begin_episode, close_step, detect,
-                                    find_matches, finish_episode, greedy, joint_code, loop_scratch, open_step,
-                                    pick_action, playing, rand_int, seed_rng, take_step)
+from deepcq.tabular.kernels import (EP_COLLISIONS, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
+                                    NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, baseline_actions, begin_episode,
+                                    close_step, find_matches, finish_episode, joint_code, loop_scratch, observe,
+                                    open_step, pick_action, playing, rand_int, seed_rng, take_step)
 
 __all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
 
@@ -236,12 +236,10 @@ def _cq_segment_loop(
             if not acted[k]:
                 continue
             sk, a, r = s[k], actions[k], reward[k]
-            ret[k] += r
-            terminal = done or not active[k]
             opened = aug_used[0]
-            detect(k, a, r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
-                   ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
-                   aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
+            terminal = observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep,
+                               sw_break_deadlock, t_crit, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
+                               aug_meta, aug_used, aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
             for row in range(opened, aug_used[0]):
                 _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
                              offsets, off_tgt, aug_tgt, h, h2, v)
@@ -476,22 +474,7 @@ def _base_segment_loop(
                     n_missing[0] += 1
         if n_missing[0] > 0:
             return NEED_VALUES
-        ja = 0
-        if mode == 2:
-            if uniform(rng) < epsilon:
-                ja = rand_int(q.shape[2], rng)
-            else:
-                ja = greedy(q[0, codes[0]])
-            rest = ja
-            for i in range(n):
-                actions[i] = rest % 4
-                rest //= 4
-        else:
-            for k in range(n):
-                if uniform(rng) < epsilon:
-                    actions[k] = rand_int(4, rng)
-                else:
-                    actions[k] = greedy(q[k, codes[k]])
+        ja = baseline_actions(mode, q, codes, epsilon, actions, rng)
         for i in range(n):
             acted[i] = active[i]
         done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,

@@ -403,6 +403,22 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
 
 
 @njit(cache=True, inline="always")
+def observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep, sw_break_deadlock, t_crit, q, er,
+            er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, w2_keys, w2_rows, w2_buf,
+            w2_n, w2_used):
+    """docs/behaviour.md 5 steps 3-5 for an agent ``k`` that acted, in either backend's loop: its reward
+    joins its return, then the detector (and BD) sees the step; returns whether the step ended the
+    agent's episode."""
+    r = reward[k]
+    ret[k] += r
+    terminal = done or not active[k]
+    detect(k, actions[k], r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
+           ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+           w2_keys, w2_rows, w2_buf, w2_n, w2_used)
+    return terminal
+
+
+@njit(cache=True, inline="always")
 def open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng, s,
               aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys):
     """The start of a joint step in either backend's loop: room for one more step's pairs (else the
@@ -557,11 +573,9 @@ def _cq_loop(
             if not acted[k]:
                 continue
             sk, a, r = s[k], actions[k], reward[k]
-            ret[k] += r
-            terminal = done or not active[k]
-            detect(k, a, r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
-                   ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
-                   aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
+            terminal = observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep,
+                               sw_break_deadlock, t_crit, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
+                               aug_meta, aug_used, aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
             # 6: update
             if n_match[k] > 0:
                 for m in range(n_match[k]):
@@ -587,6 +601,31 @@ def _cq_loop(
             for row in range(aug_used[0]):
                 out_aug[e, aug_meta[row, 0]] += 1
     return FINISHED
+
+
+@njit(cache=True, inline="always")
+def baseline_actions(mode, q, rows, epsilon, actions, rng):
+    """The baselines' epsilon-greedy step in either backend's loop: JSAQ (``mode`` 2) one joint action
+    from ``q[0, rows[0]]``, split into the agents' actions; independent and JSQ each agent's own from
+    ``q[k, rows[k]]``.  Returns the joint action (JSAQ), else -1."""
+    n = actions.shape[0]
+    if mode == 2:
+        if uniform(rng) < epsilon:
+            ja = rand_int(q.shape[2], rng)
+        else:
+            ja = greedy(q[0, rows[0]])
+        rest = ja
+        for i in range(n):
+            actions[i] = rest % 4
+            rest //= 4
+        return ja
+    else:
+        for k in range(n):
+            if uniform(rng) < epsilon:
+                actions[k] = rand_int(4, rng)
+            else:
+                actions[k] = greedy(q[k, rows[k]])
+    return -1
 
 
 @njit(cache=True, inline="always")
@@ -629,6 +668,7 @@ def _baseline_loop(
     n = pos.shape[0]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
+    rows = n_match  # each agent's row of q (the baselines match no pairs)
     base = nbr.shape[0] if not random_placement else (2 * height - 1) * (2 * width - 1)
     for e in range(episode_begin, episode_end):
         tgt = start_episode(nbr, starts, target, random_placement, pos, active, rng)
@@ -641,22 +681,9 @@ def _baseline_loop(
                 s[i] = local_state(cell_rc, height, width, pos[i], tgt)
                 codes[i] = s[i] if random_placement else pos[i]
             j = joint_code(codes, base)
-            if mode == 2:
-                if uniform(rng) < epsilon:
-                    ja = rand_int(q.shape[2], rng)
-                else:
-                    ja = greedy(q[0, j])
-                rest = ja
-                for i in range(n):
-                    actions[i] = rest % 4
-                    rest //= 4
-            else:
-                for k in range(n):
-                    sk = s[k] if mode == 0 else j
-                    if uniform(rng) < epsilon:
-                        actions[k] = rand_int(4, rng)
-                    else:
-                        actions[k] = greedy(q[k, sk])
+            for k in range(n):
+                rows[k] = s[k] if mode == 0 else j
+            ja = baseline_actions(mode, q, rows, epsilon, actions, rng)
             for i in range(n):
                 acted[i] = active[i]
             done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,

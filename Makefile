@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.deepcq-installed
 
-.PHONY: setup test test-slow train bench reproduce report extensions docs clean
+.PHONY: setup test test-slow train bench reproduce report extensions docs benchmarl clean
 
 setup: $(STAMP)
 
@@ -42,5 +42,12 @@ extensions: $(STAMP)
 docs: $(STAMP)
 	$(BIN)/python -m deepcq.envs.docs
 
+# BenchMARL 1.5 pins torchrl < 0.12, so it gets an environment of its own (README, "BenchMARL")
+BENCHMARL_VENV := .venv-benchmarl
+benchmarl:
+	@test -x $(BENCHMARL_VENV)/bin/python || $(PYTHON) -m venv $(BENCHMARL_VENV)
+	$(BENCHMARL_VENV)/bin/python -m pip install --quiet "benchmarl==1.5.2" -e .
+	$(BENCHMARL_VENV)/bin/python -m deepcq.benchmarl_task $(ARGS)
+
 clean:
-	rm -rf $(VENV) outputs multirun
+	rm -rf $(VENV) $(BENCHMARL_VENV) outputs multirun

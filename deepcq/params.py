@@ -31,6 +31,7 @@ class Prelearn:
     stop: str = "fixed"  # the thesis runs all ``episodes``; ``auto`` stops once converged, ``episodes`` the cap
     check_every: int = 100  # auto: episodes between convergence checks
     stable_checks: int = 5  # auto: checks the greedy policy must stay unchanged over
+    window: int = 20  # rewards per state-action that ER_k averages: the run's detector window (Params.window)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +53,8 @@ class Params:
 
     def __post_init__(self):
         check_params(self)
+        if self.prelearn.window != self.window:  # ER_k is estimated over the detector's window
+            object.__setattr__(self, "prelearn", dataclasses.replace(self.prelearn, window=self.window))
         check_params(self.prelearn, "prelearn.")
 
     @property

@@ -26,11 +26,13 @@ from deepcq.tabular.learner import prelearn
 
 def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
     """The prelearning cache's key: the game, the prelearning parameters and the seed.  Under
-    ``stop=fixed`` the auto-only fields are left out, so the key (and every cache) is what it was
-    before they existed."""
+    ``stop=fixed`` the auto-only fields are left out, and the window when it is the thesis's 20, so
+    the key (and every cache) is what it was before they existed."""
     fields = dataclasses.asdict(pre)
     if pre.stop == "fixed":
         fields = {k: v for k, v in fields.items() if k not in AUTO_FIELDS}
+    if pre.window == 20:
+        del fields["window"]
     h = hashlib.sha256()
     rundir.hash_game(h, game)
     h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,

@@ -451,3 +451,20 @@ def test_gpcq_learns_tunnel_to_goal():
     assert not res.truncated.any()
     assert 11.0 <= last.mean() <= 12.0
     assert res.augmented[-1, 0] > 0
+
+
+def test_prelearning_estimates_er_over_the_run_s_window_and_keys_the_cache_by_it():
+    """ER_k averages the last ``window`` prelearning rewards of a state-action (docs/behaviour.md 4), the
+    detector's window; the thesis's 20 keeps the cache keys they had before the window was read."""
+    from deepcq.params import Params, Prelearn
+    from deepcq.prelearning import game_digest
+    from deepcq.tabular.learner import prelearn as run_prelearn
+
+    game = maze_game("isr")
+    short = Params(window=7, prelearn=Prelearn(episodes=300))
+    assert short.prelearn.window == 7
+    pre = run_prelearn(game, short.prelearn, 0)
+    assert pre.er_n.max() == 7
+    assert run_prelearn(game, Params(prelearn=Prelearn(episodes=300)).prelearn, 0).er_n.max() == 20
+    assert game_digest(game, short.prelearn, 0) != game_digest(game, Prelearn(episodes=300), 0)
+    assert game_digest(game, Prelearn(episodes=300), 0) == game_digest(game, Prelearn(episodes=300, window=20), 0)

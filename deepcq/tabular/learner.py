@@ -29,7 +29,7 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
     says they have converged, at most ``episodes``.  Agents are prelearned one after the other, each
     stopping on its own tables; ``steps`` is padded with 0 past an agent's last episode
     (:attr:`Prelearned.episodes_run`)."""
-    window = 20
+    window = params.window
     runs = [game.single_agent(0)] if game.kind == "pursuit" else [game.single_agent(k) for k in range(game.n_agents)]
     kernels.seed_rng(seed)
     qs, ers, ns, steps = [], [], [], []

@@ -1,5 +1,8 @@
 """Roll out learned policies greedily and show them: python -m deepcq.evaluate RUN_DIR [--trial I] [--episode E]
 
+Tabular runs, and mlp runs of the CQ family (their networks' values at every state and open pair,
+from the trial's checkpoint).
+
 Each agent acts greedily on an augmented table when its pair with another agent's current state
 is augmented (the first such match, for a deterministic rollout), else greedily on ``Q_k``; the
 printout marks which agents used an augmented table at each step.  ``--episode E`` shows learning
@@ -21,6 +24,7 @@ import yaml
 from deepcq.envs.game import Game
 from deepcq.envs.grid_env import GridParallelEnv
 from deepcq.envs.layout import ACTIONS, load_layout
+from deepcq.methods import CQ_FAMILY
 
 
 @dataclasses.dataclass
@@ -114,6 +118,24 @@ def greedy_rollout(game: Game, tables: dict, env: GridParallelEnv | None = None,
                    frames, partners=np.array(partners))
 
 
+def network_values(run_dir: Path, trial: int) -> dict:
+    """An mlp CQ-family trial's networks as the greedy rollout reads tables: ``Q_k`` at every local
+    state and ``Q_aug`` at every open pair, as the trial's checkpoint holds them (computed from its
+    networks when it was saved)."""
+    import torch
+
+    from deepcq.run import DamagedFile, trial_path
+
+    path = trial_path(run_dir, trial).with_suffix(".pt")
+    if not path.exists():
+        return {}
+    try:
+        saved = torch.load(path, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is one line
+        raise DamagedFile(f"{path} is damaged or missing ({type(exc).__name__})") from None
+    return {k: saved[k].numpy() for k in ("q", "aug_pairs", "aug_q")}
+
+
 class ReplayError(ValueError):
     """A learning episode cannot be shown (out of range, not a CQ-family run, or the replay disagrees)."""
 
@@ -182,8 +204,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {args.run_dir} is not a run directory (no config.yaml)", file=sys.stderr)
         return 2
     cfg = yaml.safe_load(config_path.read_text())
-    if cfg["backend"]["name"] != "tabular":
-        print(f"error: evaluate rolls out tabular runs; {args.run_dir} is a {cfg['backend']['name']} run", file=sys.stderr)
+    backend = cfg["backend"]["name"]
+    if backend not in ("tabular", "mlp") or (backend == "mlp" and cfg["method"]["name"] not in CQ_FAMILY):
+        print(f"error: evaluate rolls out tabular runs and mlp runs of the CQ family; {args.run_dir} is a "
+              f"{backend} run of {cfg['method']['name']}", file=sys.stderr)
+        return 2
+    if backend == "mlp" and args.episode is not None:
+        print("error: --episode replays tabular runs only (the mlp loop has no trace)", file=sys.stderr)
         return 2
     if not trial_path(args.run_dir, args.trial).exists():
         print(f"error: trial {args.trial} not found in {args.run_dir}/trials", file=sys.stderr)
@@ -192,8 +219,12 @@ def main(argv: list[str] | None = None) -> int:
         game, method, _ = check_config(cfg)
         rundir.check_game_stamp(args.run_dir, game, what="evaluate")
         if args.episode is None:
-            roll = greedy_rollout(game, load_tables(args.run_dir, args.trial), make_env(cfg, game),
-                                  max_steps=args.max_steps)
+            tables = load_tables(args.run_dir, args.trial) if backend == "tabular" else network_values(
+                args.run_dir, args.trial)
+            if "q" not in tables:
+                raise ReplayError(f"trial {args.trial} of {args.run_dir} kept no learned values (the run's "
+                                  f"save_tables is {cfg.get('save_tables', 'all')}); choose a trial that did")
+            roll = greedy_rollout(game, tables, make_env(cfg, game), max_steps=args.max_steps)
         else:
             roll = learning_episode(cfg, args.run_dir, args.trial, args.episode, make_env(cfg, game))
     except (ConfigError, DamagedFile, ReplayError) as exc:

@@ -141,3 +141,42 @@ def test_an_episode_that_cannot_be_replayed_is_one_line(run_dir, tmp_path):
         proc = evaluate(str(d), "--episode", episode, "--quiet")
         err = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(err) == 1 and expected in err[0], proc.stderr
+
+
+def test_an_mlp_run_rolls_out_from_its_networks_values(tmp_path):
+    """The greedy rollout of an mlp CQ-family trial reads Q_k at every state and Q_aug at every open pair
+    from its checkpoint (the networks' values when it was saved)."""
+    d = tmp_path / "mlp"
+    proc = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={d}", f"cache_dir={tmp_path / 'cache'}",
+                           "method=gpcq", "backend=mlp", "env=tunnel_to_goal", "trials=1", "episodes=30",
+                           "prelearn.episodes=500", "max_steps=200", "progress=false"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    gif = tmp_path / "mlp.gif"
+    proc = evaluate(str(d), "--quiet", "--gif", str(gif))
+    assert proc.returncode == 0, proc.stderr
+    steps = int(proc.stdout.split("steps: ")[1].split()[0])
+    with Image.open(gif) as im:
+        assert im.n_frames == steps + 1
+    import shutil
+
+    baseline = tmp_path / "baseline"
+    shutil.copytree(d, baseline)
+    cfg = (baseline / "config.yaml").read_text()
+    (baseline / "config.yaml").write_text(cfg.replace("name: gpcq", "name: independent", 1))
+    for args, expected in (([str(baseline)], "mlp runs of the CQ family"),
+                           ([str(d), "--episode", "1"], "--episode replays tabular runs only")):
+        proc = evaluate(*args, "--quiet")
+        err = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(err) == 1 and expected in err[0], proc.stderr
+
+
+def test_a_trial_without_saved_tables_is_one_line(tmp_path):
+    d = tmp_path / "first"
+    proc = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={d}", f"cache_dir={tmp_path / 'cache'}",
+                           "method=gpcq", "env=tunnel_to_goal", "experiment=quick", "trials=2", "episodes=50",
+                           "save_tables=first", "progress=false"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = evaluate(str(d), "--trial", "1", "--quiet")
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1 and "kept no learned values" in err[0], proc.stderr

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import figures
+from deepcq import figures, report_experiments
 from deepcq.claims import CLAIMS, MIN_STEPS, load_results, thesis_tables
-from deepcq.envs.game import THESIS_PURSUIT_IDS, maze_game, pursuit_game
-from deepcq.methods import BASELINES, CQ_FAMILY, METHODS, get_method
+from deepcq.envs.game import THESIS_PURSUIT_IDS, maze_game
+from deepcq.methods import BASELINES, CQ_FAMILY
 from deepcq.reproduce import EXTRA_PURSUIT, MAZES, THESIS_PURSUIT, cell_dir
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,23 +79,19 @@ def state_action_table(thesis: dict) -> list[str]:
 
 def pursuit_evidence(results) -> list[str]:
     """Why ids 0, 4, 7, 1, 8, 2, 6 are the thesis's patterns 1-7."""
-    from deepcq.envs.solve import min_joint_steps
-    from deepcq.params import Prelearn
-    from deepcq.tabular.learner import prelearn
+    from deepcq.report_experiments import pursuit_patterns
 
-    pre = prelearn(pursuit_game(0).single_agent(0), Prelearn(), 0)
     inverse = {pid: tp for tp, pid in THESIS_PURSUIT_IDS.items()}
     thesis = thesis_tables()["table_5_2_pursuit_steps"]
     lines = ["| id | agents | minimum steps | greedy single-agent policies | thesis pattern | thesis minimum | "
              "ours gpcq | thesis gpcq | ours gpcqwu | thesis gpcqwu |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for pid in range(10):
-        game = pursuit_game(pid)
-        collide, steps = _greedy_single_policies(game, pre.q[0])
-        tp = inverse.get(pid)
+    for p in pursuit_patterns():
+        pid, tp = p["id"], inverse.get(p["id"])
         name = f"pursuit{tp}" if tp else f"pursuit_id{pid}"
         ours = {m: results.get((m, name)) for m in ("gpcq", "gpcqwu")}
-        cols = [str(pid), str(game.n_agents), str(min_joint_steps(game)),
-                ("collide" if collide else "do not collide") + (f", finish in {steps}" if steps else ", never finish"),
+        cols = [str(pid), str(p["agents"]), str(p["minimum"]),
+                ("collide" if p["collide"] else "do not collide")
+                + (f", finish in {p['steps']}" if p["steps"] else ", never finish"),
                 f"pattern {tp}" if tp else "not used", str(MIN_STEPS[f'pursuit{tp}']) if tp else "–"]
         for m in ("gpcq", "gpcqwu"):
             s = ours[m]
@@ -104,93 +100,6 @@ def pursuit_evidence(results) -> list[str]:
             cols.append(_ms(thesis[m][f"pursuit{tp}"]) if tp else "–")
         lines.append("| " + " | ".join(cols) + " |")
     return lines
-
-
-def _greedy_single_policies(game, q, limit: int = 50):
-    """Do the agents collide when each follows its prelearned greedy single-agent policy?"""
-    from deepcq.envs.dynamics import joint_step
-
-    pos, active = game.starts.copy(), np.ones(game.n_agents, bool)
-    new_pos, rew, coll = np.zeros_like(pos), np.zeros(game.n_agents), np.zeros(game.n_agents, bool)
-    collided = False
-    for t in range(1, limit + 1):
-        acts = np.array([int(np.argmax(q[game.state_of(c)])) for c in pos], dtype=np.int64)
-        done = joint_step(game.nbr, game.cell_rc, game.goals, game.target, game.rewards, pos, active, acts, new_pos, rew, coll)
-        collided |= bool(coll.any())
-        if done:
-            return collided, t
-    return collided, None
-
-
-def rmse_by_epsilon(episodes: int = 10_000, block: int = 100, seeds: int = 3):
-    """Fig. 4.4: RMSE between prelearned Q and Q* (value iteration) against epsilon, over episodes."""
-    from deepcq.tabular import kernels
-
-    single = maze_game("tunnel_to_goal").single_agent(0)
-    qstar = optimal_q(single)
-    nonterminal = np.array([c != single.goals[0] for c in range(single.n_cells)])
-    curves, steps = {}, {}
-    for eps in np.round(np.arange(0.1, 1.01, 0.1), 1):
-        runs, run_steps = [], []
-        for seed in range(seeds):
-            q = np.zeros((single.n_states, 4))
-            buf, cnt = np.zeros((single.n_states * 4, 20)), np.zeros(single.n_states * 4, np.int64)
-            st = np.zeros(block, np.int64)
-            kernels.seed_rng(seed)
-            curve, total, totals = [], 0, []
-            for _ in range(episodes // block):
-                kernels.prelearn(single.nbr, single.cell_rc, single.height, single.width, int(single.starts[0]),
-                                 int(single.goals[0]), -1, False, single.rewards, single.max_steps, block, float(eps),
-                                 0.1, 1.0, q, buf, cnt, st)
-                curve.append(np.sqrt(np.mean((q[nonterminal] - qstar[nonterminal]) ** 2)))
-                total += int(st.sum())
-                totals.append(total)
-            runs.append(curve)
-            run_steps.append(totals)
-        curves[float(eps)] = np.mean(runs, axis=0)
-        steps[float(eps)] = np.mean(run_steps, axis=0)
-    return curves, steps, block
-
-
-def optimal_q(single) -> np.ndarray:
-    """Exact Q* of a single-agent maze by value iteration through the game's own dynamics."""
-    from deepcq.envs.dynamics import joint_step
-
-    n = single.n_cells
-    nxt, rew, term = np.zeros((n, 4), np.int64), np.zeros((n, 4)), np.zeros((n, 4), bool)
-    for c in range(n):
-        for a in range(4):
-            pos, active = np.array([c]), np.array([c != single.goals[0]])
-            out, r, col = np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool)
-            term[c, a] = joint_step(single.nbr, single.cell_rc, single.goals, -1, single.rewards, pos, active,
-                                    np.array([a]), out, r, col)
-            nxt[c, a], rew[c, a] = pos[0], r[0]
-    q = np.zeros((n, 4))
-    for _ in range(10 * n):
-        v = q.max(axis=1)
-        q_new = rew + np.where(term, 0.0, v[nxt])
-        q_new[single.goals[0]] = 0.0
-        if np.array_equal(q_new, q):
-            break
-        q = q_new
-    return q
-
-
-def time_per_step(methods=ALL, game_name: str = "tunnel_to_goal", episodes: int = 3000) -> dict:
-    """Fig. 4.9: microseconds per joint step of each method's multi-agent phase, measured here."""
-    from deepcq.params import Params, Prelearn
-    from deepcq.tabular.learner import prelearn, run_trial
-
-    game = maze_game(game_name)
-    params = Params(episodes=episodes)
-    pre = prelearn(game, Prelearn(), 0)
-    out = {}
-    for m in methods:
-        method = get_method(m)
-        run_trial(game, method, params, 0, pre=pre, episodes=20)  # compile outside the timing
-        r = run_trial(game, method, params, 1, pre=pre)
-        out[m] = 1e6 * r.wall_s / r.steps.sum()
-    return out
 
 
 def write(out: Path, docs: Path) -> Path:
@@ -316,7 +225,7 @@ def write(out: Path, docs: Path) -> Path:
         lines += [f"| {m} | {r.steps} | {r.done} | {int(r.used_aug.any(axis=1).sum())} |" for m, r in rollouts.items()]
         lines += [""]
 
-    timing = time_per_step()
+    timing = report_experiments.time_per_step(ALL)
     ref = {m: 1e3 * v for m, v in thesis["timing_ms_per_step_tunnel_to_goal"].items()}
     figures.bars(fig_dir / "time_per_step.png", timing, "microseconds per joint step",
                  "Time per step on TunnelToGoal (thesis Fig. 4.9)", ref)
@@ -328,7 +237,7 @@ def write(out: Path, docs: Path) -> Path:
     lines += [f"| {m} | {v:.3f} | " + (f"{ref[m]:.0f} | {ref[m] / v:.0f}x |" if m in ref else "not in thesis | – |")
               for m, v in timing.items()] + [""]
 
-    curves, cum_steps, block = rmse_by_epsilon()
+    curves, cum_steps, block = report_experiments.rmse_by_epsilon()
     figures.rmse_curves(fig_dir / "rmse_prelearning.png", curves, cum_steps, block)
     lines += ["### Prelearning: RMSE between Q and Q* by epsilon (thesis Fig. 4.4)", "",
               "Agent 1 of TunnelToGoal alone; Q* by value iteration over the same dynamics; mean of 3 seeds; left "

@@ -150,3 +150,27 @@ def greedy_route_failures(game: Game, q: np.ndarray) -> int:
                 s = int(game.nbr[s, int(np.argmax(q[k, s]))])
             fails += int(s != game.goals[k])
     return fails
+
+
+def optimal_q(single) -> np.ndarray:
+    """Exact Q* of a single-agent maze by value iteration through the game's own dynamics."""
+    from deepcq.envs.dynamics import joint_step
+
+    n = single.n_cells
+    nxt, rew, term = np.zeros((n, 4), np.int64), np.zeros((n, 4)), np.zeros((n, 4), bool)
+    for c in range(n):
+        for a in range(4):
+            pos, active = np.array([c]), np.array([c != single.goals[0]])
+            out, r, col = np.zeros(1, np.int64), np.zeros(1), np.zeros(1, bool)
+            term[c, a] = joint_step(single.nbr, single.cell_rc, single.goals, -1, single.rewards, pos, active,
+                                    np.array([a]), out, r, col)
+            nxt[c, a], rew[c, a] = pos[0], r[0]
+    q = np.zeros((n, 4))
+    for _ in range(10 * n):
+        v = q.max(axis=1)
+        q_new = rew + np.where(term, 0.0, v[nxt])
+        q_new[single.goals[0]] = 0.0
+        if np.array_equal(q_new, q):
+            break
+        q = q_new
+    return q

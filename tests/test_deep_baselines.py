@@ -24,7 +24,7 @@ A = "agents"
 TINY = ("backend=mlp", "env=tunnel_to_goal", "experiment=quick", "trials=2", "episodes=6", "max_steps=60",
         "backend.deep.envs=4", "backend.deep.hidden=[16]", "backend.deep.batch_size=16",
         "backend.deep.steps_per_batch=4", "backend.deep.updates_per_batch=1", "backend.deep.mixer_embed_dim=4",
-        "progress=false")
+        "backend.deep.frames=null", "progress=false")
 
 
 def config(*overrides: str) -> dict:
@@ -219,7 +219,7 @@ def test_iql_learns_tunnel_to_goal(tmp_path):
     optimum is 11), 41.5 and 86.5 with seeds 1 and 2; one network per agent here, since with the
     shared default seed 2 averaged 181 (seeds 0 and 1: 29.5, 17.3)."""
     runmod.run(config("method=iql", "backend=mlp", "env=tunnel_to_goal", "trials=1", "episodes=400",
-                      "max_steps=500", "backend.deep.share_params=false", "progress=false",
+                      "max_steps=500", "backend.deep.share_params=false", "backend.deep.frames=null", "progress=false",
                       f"cache_dir={tmp_path / 'c'}"), tmp_path / "iql", log=lambda *_: None)
     steps = runmod.load_records(tmp_path / "iql", 0)["steps"]
     assert float(steps[:50].mean()) > RANDOM_STEPS / 3  # it starts near a random walk ...
@@ -256,7 +256,8 @@ def test_bad_deep_settings_fail_in_one_line_from_the_cli(tmp_path, override, exp
 @pytest.mark.parametrize("deep, expected", [
     ({"envs": 0}, "backend.deep.envs must be a positive integer, got 0"),
     ({"envs": True}, "backend.deep.envs must be a positive integer, got True"),
-    ({"frames": -5}, "backend.deep.frames must be a positive integer or null, got -5"),
+    ({"frames": -5}, "backend.deep.frames must be a positive integer, cq or null, got -5"),
+    ({"frames": "gpcq"}, "backend.deep.frames must be a positive integer, cq or null, got 'gpcq'"),
     ({"mixer": "qtran"}, "unknown backend.deep option 'mixer'; allowed: activation,"),
     ({"mixer_embed_dim": 0}, "backend.deep.mixer_embed_dim must be a positive integer, got 0"),
     ({"loss": "huber"}, "backend.deep.loss must be one of l2, smooth_l1, l1, got 'huber'"),
@@ -281,3 +282,18 @@ def test_the_registry_family_and_budget():
         assert m.family == "deep" and not m.prelearns
     assert Params().budget("deep") == 20_000  # as the baselines, until the frame-budget study sets one
     assert json.loads(json.dumps(get_method("qmix").switches())) == {"G": False, "P": False, "BD": False, "wU": False}
+
+
+def test_the_default_budget_is_the_frames_tabular_gpcq_spends(tmp_path):
+    """backend.deep.frames: cq (the default): the trial trains for as many frames as tabular GPCQ spends
+    on the game with its seed and the run's protocol, prelearning included (docs/deep_baselines_methods.md,
+    "Budget"), to within one collection."""
+    from deepcq.neural.marl_trial import cq_frames
+
+    run(tmp_path, "fair", "method=iql", "trials=1", "prelearn.episodes=50", "backend.deep.frames=cq")
+    cfg = config(*TINY, "method=iql", "trials=1", "prelearn.episodes=50", "backend.deep.frames=cq")
+    game, _, params = runmod.check_config(cfg)
+    budget = cq_frames(game, params, 0)
+    saved = torch.load(tmp_path / "fair" / "trials" / "trial_000.pt", weights_only=True)
+    assert budget > 50 * 2  # the prelearning steps are in it
+    assert budget <= int(saved["frames"]) < budget + 4 * 4 + 60 * 4  # one collection, or episodes still to finish

@@ -35,7 +35,7 @@ num_threads: 0
 deterministic: true
 deep:                       # methods iql, vdn, qmix (deepcq/neural/marl.py, docs/deep_baselines_methods.md); BenchMARL's default where one is named
   envs: 32                  # copies of the game stepped together (native TorchRL env); BenchMARL off_policy_n_envs_per_worker: 10
-  frames: null              # frame budget (joint steps over all copies); null: the run's episodes, counted over all copies
+  frames: cq                # frame budget (joint steps over all copies): cq = what tabular GPCQ spends on this game with the trial's seed, prelearning included (the fair budget); an integer; null: the run's episodes
   steps_per_batch: 4        # joint steps of every copy per collection (collector frames_per_batch = envs * this)
   updates_per_batch: 4      # optimizer steps per collection: 1 per 32 frames (BenchMARL: 1000 per 6000 frames)
   batch_size: 128           # BenchMARL off_policy_train_batch_size

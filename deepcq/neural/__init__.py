@@ -152,8 +152,11 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
         result.wall_s = time.perf_counter() - t0
         return result
     if method.family == "deep":
-        from deepcq.neural.marl_trial import run_deep_trial
+        from deepcq.neural.marl_trial import cq_frames, run_deep_trial
 
+        if config.deep.frames == "cq":
+            budget = cq_frames(game, params, seed)
+            config = dataclasses.replace(config, deep=dataclasses.replace(config.deep, frames=budget))
         return run_deep_trial(game, method, seed, config, episodes, progress)
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)

@@ -85,7 +85,7 @@ class DeepConfig:
     where they fit a grid on a CPU; docs/deep_baselines_methods.md gives each one's source."""
 
     envs: int = 32  # B: copies of the game stepped together (one native TorchRL env, deepcq.envs.torchrl_env)
-    frames: int | None = None  # frame budget: joint steps summed over the copies; None = the run's episodes
+    frames: int | str | None = "cq"  # frame budget (joint steps over the copies): cq = tabular GPCQ's frames on the game, prelearning included (fair budget); None = the run's episodes
     steps_per_batch: int = 4  # joint steps of every copy per collection (the collector's frames_per_batch / envs)
     updates_per_batch: int = 4  # optimizer steps after each collection: one per 32 frames (BenchMARL: one per 6)
     batch_size: int = 128  # transitions per optimizer step (BenchMARL off_policy_train_batch_size)
@@ -110,7 +110,9 @@ class DeepConfig:
         c = _Checks(self, "backend.deep.")
         c.ints(("envs", "steps_per_batch", "updates_per_batch", "batch_size", "buffer_size", "mixer_embed_dim",
                 "target_period"))
-        c.ints(("frames", "anneal"), optional=True)
+        if self.frames != "cq":
+            c.ints(("frames",), optional=True, allowed="a positive integer, cq or null")
+        c.ints(("anneal",), optional=True)
         c.choices((("activation", ACTIVATIONS), ("target_update", TARGET_UPDATES), ("loss", DEEP_LOSSES)))
         c.hidden()
         c.numbers(("lr",), hi=10.0)

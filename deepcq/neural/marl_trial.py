@@ -72,6 +72,17 @@ def trial_result(records: list[tuple], n_agents: int, tables: dict, wall_s: floa
         augmented=np.zeros((e, n_agents), np.int64), tables=tables, wall_s=wall_s)
 
 
+def cq_frames(game: Game, params, seed: int) -> int:
+    """The fair budget (``backend.deep.frames: cq``): the frames tabular GPCQ spends on ``game`` with
+    ``seed`` and the run's protocol, every single-agent prelearning step plus every joint step of its
+    multi-agent phase (``params.budget("cq")`` episodes)."""
+    from deepcq.methods import get_method
+    from deepcq.tabular.learner import prelearn, run_cq
+
+    pre = prelearn(game, params.prelearn, seed)
+    return int(pre.steps.sum()) + int(run_cq(game, get_method("gpcq"), params, pre, seed).steps.sum())
+
+
 def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, episodes: int,
                    progress=None) -> TrialResult:
     """One trial of ``method`` (family ``deep``) on ``game`` with the settings ``config.deep``.

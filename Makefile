@@ -46,7 +46,7 @@ docs: $(STAMP)
 BENCHMARL_VENV := .venv-benchmarl
 benchmarl:
 	@test -x $(BENCHMARL_VENV)/bin/python || $(PYTHON) -m venv $(BENCHMARL_VENV)
-	$(BENCHMARL_VENV)/bin/python -m pip install --quiet "benchmarl==1.5.2" -e .
+	$(BENCHMARL_VENV)/bin/python -m pip install --quiet "benchmarl==1.5.2" pytest -e .
 	$(BENCHMARL_VENV)/bin/python -m deepcq.benchmarl_task $(ARGS)
 
 clean:

@@ -31,6 +31,10 @@ class Prelearned:
         return (self.steps > 0).sum(axis=1)
 
 
+#: the per-episode records of a trial: the first fields of :class:`TrialResult`, the arrays a run saves
+RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
+
+
 @dataclasses.dataclass
 class TrialResult:
     """What one trial produced: per-episode records and the learned tables."""

@@ -31,19 +31,18 @@ from deepcq.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
 from deepcq.params import AUTO_FIELDS, ESCAPE_KEYS, Params, Prelearn
-from deepcq.results import DAMAGED, TrialResult
+from deepcq.results import DAMAGED, RECORD_FIELDS, TrialResult
 
-RECORD_FIELDS = ("steps", "truncated", "collisions", "returns", "augmented")
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
 NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
 #: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
 #: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
-#: before the key); None: settings that change no run of the methods there were before them (the
-#: deep family's), compared as the resumed run's own values
+#: before the key), exact ties, no online offsets, no escape; None: settings that change no run of the
+#: methods there were before them (the deep family's), compared as the resumed run's own values
 ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
-              "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None, "backend.tie_tolerance": 0.0,
-              "backend.offset_td": 0.0,
+              "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None,
+              "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
               "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100}
 
 

@@ -28,7 +28,7 @@ from deepcq.tabular import sparse
 from deepcq.tabular.kernels import (EP_COLLISIONS, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
                                     NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, baseline_actions, begin_episode,
                                     close_step, find_matches, finish_episode, joint_code, loop_scratch, observe,
-                                    open_step, pick_action, playing, rand_int, seed_rng, take_step)
+                                    open_step, pick_action, playing, rand_int, row_max, seed_rng, take_step)
 
 __all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
 
@@ -166,8 +166,9 @@ def cq_segments(
         status[b] = _cq_segment_loop(
             nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
             sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode,
-            step_budget, partner, tie_tol, offset_step, gamma, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b], aug_rows[b], aug_q[b],
-            aug_meta[b], aug_used[b], aug_state_n[b], aug_n[b], w2_keys[b], w2_rows[b], w2_buf[b], w2_n[b], w2_used[b],
+            step_budget, partner, tie_tol, offset_step, gamma, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b],
+            aug_rows[b], aug_q[b], aug_meta[b], aug_used[b], aug_state_n[b], aug_n[b], w2_keys[b], w2_rows[b],
+            w2_buf[b], w2_n[b], w2_used[b],
             ep[b], pos[b], active[b], prev_s[b], ret[b], rng[b],
             act, onehot, own, other, b * n, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets[b], off_tgt[b], aug_tgt[b],
             rep_aug[b * n: (b + 1) * n], rep_aug_n[b * n: (b + 1) * n], rep_own[b * n: (b + 1) * n],
@@ -196,7 +197,8 @@ def _record(rep, rep_n, c0, c1, c2, c3, c4, c5, c6, c7):
 def _cq_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
-        partner, tie_tol, offset_step, gamma, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
+        partner, tie_tol, offset_step, gamma, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret, rng,
         act, onehot, own, other, g0, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
         rep_aug, rep_aug_n, rep_own, rep_own_n,
@@ -284,11 +286,7 @@ def _offset_td(row, a, r, terminal, k, sk2, sl2, step, gamma, sw_pessimistic, sw
         else:
             for b in range(4):
                 v[b] = q[k, sk2, b]
-        best = v[0]
-        for b in range(1, 4):
-            if v[b] > best:
-                best = v[b]
-        target = r + gamma * best
+        target = r + gamma * row_max(v)
     delta = step * (target - aug_q[row, a])
     offsets[row, a] += delta
     aug_q[row, a] += delta

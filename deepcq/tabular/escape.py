@@ -28,7 +28,7 @@ import warnings
 import numpy as np
 from scipy import stats
 
-from deepcq.results import TrialResult
+from deepcq.results import RECORD_FIELDS, TrialResult
 
 ALPHA = 0.05
 
@@ -91,7 +91,6 @@ def train_with_probes(learner, episodes: int, chunk: int = 500, progress=None) -
         log.kept.append(keep)
     run(episodes - done, with_wu)
     learner.method = with_wu
-    fields = ("steps", "truncated", "collisions", "returns", "augmented")
-    records = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
+    records = {f: np.concatenate([getattr(p, f) for p in parts]) for f in RECORD_FIELDS}
     tables = {**learner.state.tables(), "probes": np.array(list(zip(log.starts, log.kept)), np.int64).reshape(-1, 2)}
     return TrialResult(**records, tables=tables, wall_s=time.perf_counter() - t0), log

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 import subprocess
 import sys
 from pathlib import Path
@@ -87,8 +88,15 @@ def test_wandb_offline_run_files(tmp_path, monkeypatch):
     d, recs = logged_run(tmp_path, "wandb")
     runs = sorted((d / "logs" / "wandb" / "wandb").glob("offline-run-*"))
     assert len(runs) == 2
-    logged = sorted(wandb_history(next(r.glob("run-*.wandb")), "episode/steps") for r in runs)
-    assert logged == sorted(rec["steps"].tolist() for rec in recs)
+    want = sorted(rec["steps"].tolist() for rec in recs)
+    # W&B's service process writes the run files; on a loaded machine it can still be writing when
+    # finish() has returned (CI once read one run's history empty), so read until it is all there
+    for _ in range(40):
+        logged = sorted(wandb_history(next(r.glob("run-*.wandb")), "episode/steps") for r in runs)
+        if logged == want:
+            break
+        time.sleep(0.5)
+    assert logged == want
 
 
 def test_a_logger_without_its_package_or_unknown_is_one_line(tmp_path):

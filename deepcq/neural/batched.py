@@ -26,6 +26,7 @@ from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import compiled_features
 from deepcq.neural.stacked import Stacked
+from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.params import Params
 from deepcq.results import Prelearned, TrialResult
 from deepcq.streams import seeded
@@ -456,9 +457,10 @@ class BatchedCQ:
         finished = np.zeros(B, np.bool_)  # reported, still in the batch
         t_last = time.perf_counter()
         while True:
-            self.act(episodes, out)
-            for _ in range(self.cfg.updates_per_train):
-                self.train_step()
+            with flushing_subnormals():  # per round: the caller's code between yields runs unflushed
+                self.act(episodes, out)
+                for _ in range(self.cfg.updates_per_train):
+                    self.train_step()
             idx = self.ep[:, kernels.EP_INDEX]
             if progress is not None and idx.sum() > reported:
                 progress(int(idx.sum() - reported))

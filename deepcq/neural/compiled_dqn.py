@@ -30,6 +30,7 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.kernels import EP_SIZE, RELU, TANH, _activate
 from deepcq.neural.nets import compiled_features, make_mlp
 from deepcq.neural.stacked import Stacked
+from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.tabular.kernels import EP_COLLISIONS, EP_INDEX, EP_T, EP_TARGET, begin_episode, finish_episode, greedy, \
     rand_int, row_max
 from deepcq.streams import uniform
@@ -363,18 +364,11 @@ def prelearn_compiled(game: Game, gamma: float, epsilon: float, cfg: MLPConfig, 
     rep_n = np.zeros(G, np.int64)
     single = singles[0]
     if episodes > 0:
-        # Adam's moments of weights whose gradient stays 0 (one-hot rows of unvisited states) decay into
-        # subnormal floats, whose arithmetic is tens of times slower: flush them to 0 meanwhile (x86's
-        # FTZ/DAZ, the thread's setting, which the compiled code shares with torch), as GPUs do
-        flushed = torch.set_flush_denormal(True)
-        try:
+        with flushing_subnormals():  # Adam's moments of unvisited one-hot rows (deepcq.neural.subnormals)
             prelearn_networks(single.nbr, single.cell_rc, single.height, single.width, starts, goals, single.target,
                               single.random_placement, single.rewards, single.max_steps, episodes,
                               template.numba_sizes, template.act_code, cfg.features == "onehot", feats, w, rng, hp,
                               ip, out_steps, rep, rep_n)
-        finally:
-            if flushed:
-                torch.set_flush_denormal(False)
     results = []
     for i, _ in enumerate(seeds):
         nets, steps, replays = [], [], []

@@ -20,6 +20,7 @@ from deepcq.envs.game import Game
 from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import make_mlp
+from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.params import Params
 
 CACHE_LIMIT_BYTES = 2 * 2**30
@@ -228,6 +229,10 @@ class DQN:
         self.train_steps += 1
 
     def run(self, episodes: int, progress=None) -> tuple:
+        with flushing_subnormals():
+            return self._run(episodes, progress)
+
+    def _run(self, episodes: int, progress) -> tuple:
         out = _outputs(episodes, self.n)
         game_args = _game_args(self.game)
         self.ep[kernels.EP_INDEX] = 0

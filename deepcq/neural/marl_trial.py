@@ -24,6 +24,7 @@ from deepcq.envs.torchrl_env import GridTorchEnv
 from deepcq.methods import Method
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.marl import A, build
+from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.results import TrialResult
 
 #: the batch entries the losses read (observations are rebuilt from ``state_index`` by the networks)
@@ -111,23 +112,24 @@ def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, epi
                               batch_size=deep.batch_size)
         log = EpisodeLog(deep.envs, game.n_agents)
         frames = updates = reported = 0
-        try:
-            for batch in collector:
-                frames += batch.numel()
-                finished = log.add(batch)
-                replay.extend(batch.reshape(-1).select(*REPLAY_KEYS))
-                if len(replay) >= deep.batch_size:
-                    for _ in range(deep.updates_per_batch):
-                        parts.train_step(replay.sample(), deep.grad_clip)
-                        updates += 1
-                parts.greedy.step(batch.numel() if in_frames else finished)
-                if progress is not None and min(len(log.records), episodes) > reported:
-                    progress(min(len(log.records), episodes) - reported)
-                    reported = min(len(log.records), episodes)
-                if len(log.records) >= episodes and (not by_frames or frames >= deep.frames):
-                    break
-        finally:
-            collector.shutdown()
+        with flushing_subnormals():
+            try:
+                for batch in collector:
+                    frames += batch.numel()
+                    finished = log.add(batch)
+                    replay.extend(batch.reshape(-1).select(*REPLAY_KEYS))
+                    if len(replay) >= deep.batch_size:
+                        for _ in range(deep.updates_per_batch):
+                            parts.train_step(replay.sample(), deep.grad_clip)
+                            updates += 1
+                    parts.greedy.step(batch.numel() if in_frames else finished)
+                    if progress is not None and min(len(log.records), episodes) > reported:
+                        progress(min(len(log.records), episodes) - reported)
+                        reported = min(len(log.records), episodes)
+                    if len(log.records) >= episodes and (not by_frames or frames >= deep.frames):
+                        break
+            finally:
+                collector.shutdown()
         records = log.records[-episodes:] if by_frames else log.records[:episodes]
         tables = {**parts.tables(), "frames": torch.tensor(frames), "updates": torch.tensor(updates),
                   "epsilon": parts.greedy.eps.detach().cpu().clone()}

@@ -1,6 +1,6 @@
 """The learning backends, by the name a run's config gives them (``backend.name``): ``tabular`` and ``mlp``.
 
-The runner (:mod:`deepcq.run`) and the learning study (:mod:`deepcq.scaling`) know a backend only
+The runner (:mod:`deepcq.run`) and the learning study (:mod:`deepcq.studies.scaling`) know a backend only
 as its :class:`Backend`: how it reads and checks its settings, what its CQ-family trials start from
 on top of the tabular prelearned tables every backend shares (:mod:`deepcq.prelearning`), how it
 produces trials (one at a time, or trained together) and how it writes their tables.  A new backend

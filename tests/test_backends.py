@@ -10,7 +10,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq import backends, bench, scaling
+from deepcq import backends
+from deepcq.studies import bench, scaling
 from deepcq import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,7 +38,7 @@ def test_every_backend_has_its_benchmark_and_scaling_measurement():
 
 
 def test_the_runner_and_the_studies_import_torch_only_when_the_mlp_backend_is_used():
-    code = ("import sys, deepcq.run, deepcq.backends, deepcq.prelearning, deepcq.scaling, deepcq.bench, "
+    code = ("import sys, deepcq.run, deepcq.backends, deepcq.prelearning, deepcq.studies.scaling, deepcq.studies.bench, "
             "deepcq.compare; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr

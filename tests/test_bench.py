@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from deepcq import bench
+from deepcq.studies import bench
 from deepcq.methods import THESIS_METHODS
 
 

@@ -14,9 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from deepcq.claims import CLAIMS_BY_KEY, load_results
-from deepcq.reproduce import GAMES, GRID_METHODS, ROOT, cell_config, env_overrides, is_done
+from deepcq.studies.claims import CLAIMS_BY_KEY, load_results
+from deepcq.studies.reproduce import GAMES, GRID_METHODS, cell_config, env_overrides, is_done
 from deepcq.run import run
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CACHE = ROOT / ".cache" / "prelearn"
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from deepcq import compare
+from deepcq.studies import compare
 
 TINY = ["episodes=200", "prelearn.episodes=300", "backend.prelearn_episodes=30", "backend.warmup=32",
         "backend.batch_size=32", "max_steps=200", "progress=false"]

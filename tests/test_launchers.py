@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deepcq import compare, reproduce
+from deepcq.studies import compare, reproduce
 
 ROOT = Path(__file__).resolve().parents[1]
 REPRO = ["methods=cq,gpcq", "games=isr", "trials=2", "episodes=30", "prelearn.episodes=200"]

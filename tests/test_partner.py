@@ -255,7 +255,7 @@ def test_rule_codes_match_the_kernels():
 def test_study_page_on_a_tiny_budget_keeps_other_sections(tmp_path):
     """Two trials of 30 episodes: a table row per rule, the command on the page, and a second study's
     section left as it was when the partner section is rewritten."""
-    from deepcq import extensions
+    from deepcq.studies import extensions
 
     page = tmp_path / extensions.PAGE
     page.write_text(extensions.HEADER + "\n<!-- study other -->\n## Other\n\nkept\n<!-- end other -->\n")
@@ -272,7 +272,7 @@ def test_study_page_on_a_tiny_budget_keeps_other_sections(tmp_path):
 
 
 def test_study_refuses_bad_arguments_in_one_line(capsys):
-    from deepcq import extensions
+    from deepcq.studies import extensions
 
     for argv, msg in ((["nope"], "the first argument must be a study"),
                       (["partner", "games=isr"], "unknown game 'isr'"),
@@ -286,8 +286,8 @@ def test_study_refuses_bad_arguments_in_one_line(capsys):
 
 def _rule_vs_random(tmp_path, method, game, rule, trials, *extra):
     """``(mean steps of rule / of random, Welch's p)`` of reproduce's cell of ``(method, game)``."""
-    from deepcq.compare import final_steps, statistics
-    from deepcq.reproduce import cell_config
+    from deepcq.studies.compare import final_steps, statistics
+    from deepcq.studies.reproduce import cell_config
 
     finals = {}
     for p in ("random", rule):

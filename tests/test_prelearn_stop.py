@@ -211,7 +211,7 @@ def test_mlp_dqn_prelearning_runs_the_tabular_auto_length(monkeypatch):
 def test_study_section_on_a_tiny_budget(tmp_path):
     """``python -m deepcq.extensions stop``: a row per method with auto's episodes per agent, the other
     sections kept, and the setting it varies refused as an override."""
-    from deepcq import extensions
+    from deepcq.studies import extensions
 
     page = tmp_path / extensions.PAGE
     page.write_text(extensions.HEADER + "\n<!-- study other -->\n## Other\n\nkept\n<!-- end other -->\n")

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deepcq import bench, scaling
+from deepcq.studies import bench, scaling
 from deepcq.envs.generated import generated_game
 from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn

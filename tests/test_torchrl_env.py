@@ -309,7 +309,7 @@ def test_bad_action_gives_one_line_and_steps_nothing():
 
 
 def test_bench_records(tmp_path):
-    from deepcq import bench
+    from deepcq.studies import bench
 
     path = tmp_path / "r.jsonl"
     bench.main(["torchrl_env", "--game", "tunnel_to_goal", "--batch-size", "4", "--steps", "20", "--wrapper-steps",

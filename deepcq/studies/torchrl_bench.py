@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 import warnings
 
 import torch
+
+from deepcq.pinning import pin_one_cpu
 
 RECORD_KEYS = ("env", "impl", "policy", "batch_size", "joint_steps", "agent_steps", "seconds", "agent_steps_per_s")
 TARGET_PER_S = 1_000_000  # native env, random actions, B = 256, one core

@@ -1,5 +1,5 @@
 """The small experiments behind the results page's figures that are not reproduce cells
-(:mod:`deepcq.report` renders them): the pursuit patterns' evidence, the RMSE of prelearning against
+(:mod:`deepcq.studies.report` renders them): the pursuit patterns' evidence, the RMSE of prelearning against
 epsilon (thesis Fig. 4.4) and the time per joint step (Fig. 4.9)."""
 
 from __future__ import annotations

@@ -1,0 +1,283 @@
+"""Tabular against neural: one method on one game with both backends, learning curves overlaid.
+
+    python -m deepcq.compare [methods=gpcq,gpcqwu] [games=tunnel_to_goal,isr] [trials=3] [jobs=2]
+                             [tabular_from=outputs/thesis] [out=outputs/compare] [docs=docs]
+                             [pursuit_max_steps=1000] [any train.py override, e.g. episodes=2000]
+                             [backend.* overrides for the mlp runs, e.g. backend.train_every=16]
+
+Each (method, game, backend) is a normal run directory (``out/<game>/<method>-<backend>-seed0``)
+run through :func:`deepcq.run.run` with the thesis's protocol (``experiment=thesis``) and
+``trials`` trials; a finished one is read, not rerun.  The tabular side is read from
+``tabular_from`` (the ``make reproduce`` outputs, 50 trials) when that cell is complete there.
+The mlp networks' prelearning runs first, once per game (cached, shared by the methods and trials).
+Every invocation that ran something is logged in ``out/compare.json``.  Writes
+``docs/figures/compare_<game>_<method>.png`` (mean steps per 100 episodes, the band the 10th to
+90th percentile over trials) and ``docs/neural_compare.md``: final mean steps per backend beside
+the thesis's tabular figure, for every mlp run found under ``out`` (the invocations on top).
+
+``launcher=submitit_slurm launcher.partition=NAME`` (or ``submitit_local``, with the other
+``launcher.*`` options of :mod:`deepcq.studies.reproduce`) runs the prelearnings as one Slurm job array,
+waits for them, then the runs as a second one; the default ``launcher=joblib`` uses ``jobs`` local
+processes.  A failed job is one line naming its run and stderr file (a game whose prelearning failed
+skips its mlp runs); the others are collected, the docs written, and the command exits 1.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from deepcq import figures
+from deepcq import io as dio
+from deepcq.studies.claims import MIN_STEPS, thesis_tables
+from deepcq.rundir import run_name
+from deepcq.studies.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, launch, make_executor,
+                              parse_grid_args)
+
+COMPARED = ("tabular", "mlp")  # the backends compared (deepcq.backends.BACKENDS has them all)
+#: the neural backend's tolerance: an mlp row matches when |mlp / tabular - 1| <= WITHIN, comparing the
+#: final mean steps (last 100 episodes of every trial, docs/behaviour.md 6) with our tabular run's
+WITHIN = 0.10
+BOOTSTRAP = 2000  # resamples of the trials for the ratio's interval
+
+
+def run_dir(out: Path, method: str, game: str, backend: str, seed: int = 0) -> Path:
+    return out / game / run_name(method, backend, seed)
+
+
+def source_dir(args: dict, method: str, game: str, backend: str) -> Path:
+    """Where the (method, game, backend) run is read from: the reproduction's complete tabular cell, if any."""
+    if backend == "tabular" and args["tabular_from"] is not None:
+        d = run_dir(args["tabular_from"], method, game, backend)
+        if (d / "summary.json").exists() and json.loads((d / "summary.json").read_text()).get("complete"):
+            return d
+    return run_dir(args["out"], method, game, backend)
+
+
+def run_one(method: str, game: str, backend: str, trials: int, out: str, extra: list[str], cap: int) -> float:
+    """Run one (method, game, backend) in this process; returns its wall seconds."""
+    from deepcq.run import run
+
+    cfg = cell_config(method, game, trials, [f"backend={backend}", *backend_overrides(extra, backend)], cap)
+    t0 = time.perf_counter()
+    run(cfg, run_dir(Path(out), method, game, backend, cfg["seed"]), log=lambda *_: None)
+    return time.perf_counter() - t0
+
+
+def backend_overrides(extra: list[str], backend: str) -> list[str]:
+    """The overrides for one backend: ``backend.*`` keys (the mlp settings) go to the mlp runs only."""
+    return [o for o in extra if backend == "mlp" or not o.lstrip("+~").startswith("backend.")]
+
+
+def final_steps(d: Path, last: int = 100) -> np.ndarray:
+    """``[trials, last]``: the steps of the last ``last`` episodes of every finished trial."""
+    rows = []
+    for path in sorted((d / "trials").glob("trial_*.npz")):
+        with np.load(path) as z:
+            rows.append(z["steps"][-last:].astype(float))
+    return np.array(rows)
+
+
+def statistics(tab: np.ndarray, mlp: np.ndarray, seed: int = 0) -> tuple[float, tuple[float, float]]:
+    """Welch's t-test p-value of the trials' final means (mlp against tabular; the trial is the
+    independent unit) and a bootstrap 95 % interval of the ratio of the pooled means, resampling
+    trials within each backend."""
+    from scipy import stats
+
+    a, b = tab.mean(axis=1), mlp.mean(axis=1)
+    p = float(stats.ttest_ind(b, a, equal_var=False).pvalue) if len(a) > 1 and len(b) > 1 else float("nan")
+    rng = np.random.default_rng(seed)
+    ia = rng.integers(len(a), size=(BOOTSTRAP, len(a)))
+    ib = rng.integers(len(b), size=(BOOTSTRAP, len(b)))
+    ratios = b[ib].mean(axis=1) / a[ia].mean(axis=1)
+    lo, hi = np.percentile(ratios, [2.5, 97.5])
+    return p, (float(lo), float(hi))
+
+
+def trial_curves(d: Path, block: int = 100) -> np.ndarray:
+    """``[trials, blocks]`` mean steps per block of episodes, one row per finished trial."""
+    rows = []
+    for path in sorted((d / "trials").glob("trial_*.npz")):
+        with np.load(path) as z:
+            steps = z["steps"].astype(float)
+        n = len(steps) // block
+        rows.append(steps[: n * block].reshape(n, block).mean(axis=1))
+    return np.array(rows)
+
+
+def backend_setting(d: Path, key: str):
+    """Setting ``backend.<key>`` of the mlp run ``d``, from its ``config.yaml``; for a run made before the
+    key existed, what it ran (``run.ADDED_KEYS``: e.g. the torch prelearning engine, exact ties)."""
+    from omegaconf import OmegaConf
+
+    from deepcq.run import ADDED_KEYS
+
+    backend = OmegaConf.to_container(OmegaConf.load(d / "config.yaml")).get("backend", {})
+    return backend.get(key, ADDED_KEYS[f"backend.{key}"])
+
+
+def thesis_steps(thesis: dict, method: str, game: str):
+    table = thesis["table_5_2_pursuit_steps"] if game.startswith("pursuit") else thesis["table_5_3_maze_steps"]
+    return table.get(method, {}).get(game)
+
+
+def write_docs(args: dict) -> Path:
+    """``docs/neural_compare.md`` and its figures, from every mlp run under ``out`` whose tabular
+    counterpart exists, with every logged invocation that produced them."""
+    docs, out = args["docs"], args["out"]
+    (docs / "figures").mkdir(parents=True, exist_ok=True)
+    log_path = out / "compare.json"
+    runs = json.loads(log_path.read_text())["runs"] if log_path.exists() else []
+    lines = ["# Tabular and neural backends compared", "",
+             "Generated by `python -m deepcq.compare` from its run directories (never typed). Invocations "
+             "that produced the runs below (wall time, date):", ""]
+    lines += [f"- `{r['command']}` ({r['wall_s'] / 60:.1f} min, {r['finished']}" + (f"; {r['note']}" if r.get("note") else "")
+              + ")" for r in runs]
+    lines += ["", "Each row's run directories hold their exact configuration (`config.yaml`); "
+              "`python -m deepcq.compare methods=M games=G trials=N` reruns a row (the tabular side is read from "
+              "the `make reproduce` outputs when complete there)."]
+    lines += ["", "Final mean steps = mean and standard deviation of the steps of the last 100 episodes of every trial "
+              "(docs/behaviour.md 6); the thesis's figure is the tabular one of its Table 5.3 (mazes) or 5.2 (pursuit; "
+              "'–': the thesis printed '-', the agents rarely finished). 'within 10 %' compares the mlp mean with "
+              f"our tabular mean (|mlp / tabular - 1| <= {WITHIN:.2f}). Budgets are trials x episodes. p: Welch's "
+              "t-test of the trials' final means (mlp against tabular); 95 % interval: of the ratio, bootstrapping "
+              f"the trials of each backend ({BOOTSTRAP:,} resamples). Truncated: share of the last 100 episodes "
+              "capped, tabular / mlp. Prelearning: the mlp run's `backend.prelearn_engine` (runs made before the "
+              "setting existed used the torch engine, the only one then: rerun them with "
+              "`backend.prelearn_engine=torch`). Ties: its `backend.tie_tolerance` (0: `Q_k`'s exact argmax; "
+              "docs/neural.md, \"Ties\").", "",
+              "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
+              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning | ties |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    order = {g: i for i, g in enumerate(GAMES)}
+    found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}/summary.json") if p.parent.parent.name in order),
+                   key=lambda p: (order[p.parent.parent.name], p.parent.name))
+    figs, thesis = [], thesis_tables()
+    for path in found:
+        game, method = path.parent.parent.name, path.parent.name.split("-mlp-")[0]
+        tab_dir = source_dir(args, method, game, "tabular")
+        if not (tab_dir / "summary.json").exists():
+            continue
+        tab, mlp = json.loads((tab_dir / "summary.json").read_text()), json.loads(path.read_text())
+        t = thesis_steps(thesis, method, game)
+        ratio = mlp["steps_mean"] / tab["steps_mean"]
+        within = "yes" if abs(ratio - 1.0) <= WITHIN else "**no**"
+        p, (lo, hi) = statistics(final_steps(tab_dir), final_steps(path.parent))
+        lines.append(
+            f"| {game} | {method} | {'–' if t is None else f'{t[0]:.3g} ± {t[1]:.3g}'} | "
+            f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
+            f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
+            f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
+            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | "
+            f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'tie_tolerance'):g} |")
+        name = f"compare_{game}_{method}.png"
+        curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
+                                                            ("mlp", trial_curves(path.parent)))}
+        figures.learning_curves(docs / "figures" / name, curves, f"{method} on {game}: tabular and mlp",
+                                MIN_STEPS.get(game))
+        figs.append((game, method, name))
+    lines += ["", "## Learning curves", ""]
+    for game, method, name in figs:
+        lines += [f"![{method} on {game}](figures/{name})", ""]
+    path = docs / "neural_compare.md"
+    dio.write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
+def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: int) -> str:
+    """The mlp prelearning of a game (the tabular tables and the networks), computed once into the
+    runner's cache, so that the methods' runs on the game share it."""
+    from deepcq import prelearning
+    from deepcq.backends import get_backend
+    from deepcq.run import check_config
+
+    cfg = cell_config(method, game, trials, ["backend=mlp", *backend_overrides(extra, "mlp")], cap)
+    g, m, params = check_config(cfg)
+    if m.prelearns:
+        backend, cache_dir = get_backend("mlp"), Path(cfg["cache_dir"])
+        pre = prelearning.cached_prelearn(g, params.prelearn, cfg["seed"], cache_dir)
+        backend.prelearn(g, params, backend.check(cfg), cfg["seed"], cache_dir, pre)
+    return game
+
+
+def parse_args(argv: list[str]) -> dict:
+    args = parse_grid_args(argv, {
+        "methods": "gpcq,gpcqwu", "games": ",".join(MAZES[:2]), "trials": "3", "jobs": "2",
+        "tabular_from": str(Path.cwd() / "outputs" / "thesis"), "out": str(Path.cwd() / "outputs" / "compare"),
+        "docs": str(Path.cwd() / "docs"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)})
+    args["out"], args["docs"] = Path(args["out"]), Path(args["docs"])
+    args["tabular_from"] = Path(args["tabular_from"]) if args["tabular_from"] not in ("", "none") else None
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = parse_args(argv)
+        from deepcq.run import check_config
+
+        for backend in COMPARED:  # fail early, with one line
+            check_config(cell_config(args["methods"][0], args["games"][0], args["trials"],
+                                     [f"backend={backend}", *backend_overrides(args["extra"], backend)]))
+        executor = make_executor(args, "deepcq-compare")
+    except Exception as exc:
+        print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+
+    todo = []
+    for game in args["games"]:
+        for method in args["methods"]:
+            for backend in COMPARED:
+                d = source_dir(args, method, game, backend)
+                read_only = d != run_dir(args["out"], method, game, backend)  # a complete reproduction cell
+                if not read_only and not is_done(d, args["trials"]):
+                    todo.append((method, game, backend))
+    where = f"{args['jobs']} jobs" if executor is None else f"{args['launcher']} (one job per run)"
+    print(f"{len(todo)} runs to do on {where}")
+    t0 = time.perf_counter()
+    first = {}  # game -> a method needing its mlp prelearning: once per game, before the runs that share it
+    for m, g, b in todo:
+        if b == "mlp":
+            first.setdefault(g, m)
+    failed: list[str] = []
+    prelearned = set()
+    for game in launch(args, executor, prelearn_game,
+                       [(m, g, args["trials"], args["extra"], args["pursuit_max_steps"]) for g, m in first.items()],
+                       failed, lambda call: f"prelearning of {call[1]} (with {call[0]})"):
+        prelearned.add(game)
+        print(f"prelearned {game}", flush=True)
+    skipped = [c for c in todo if c[2] == "mlp" and c[1] not in prelearned]  # only where a prelearning job failed
+    failed += [f"error: {m} {g} {b} not run: the prelearning of {g} failed" for m, g, b in skipped]
+    todo = [c for c in todo if c not in skipped]
+    todo.sort(key=lambda c: (c[2] != "mlp", c[1] not in ("cmu", "tunnel_to_goal3")))  # the longest first
+    results = launch(args, executor, _timed,
+                     [(m, g, b, args["trials"], str(args["out"]), args["extra"], args["pursuit_max_steps"])
+                      for m, g, b in todo],
+                     failed, lambda call: f"run {call[0]} {call[1]} {call[2]}")
+    done = 0
+    for method, game, backend, seconds in results:
+        done += 1
+        print(f"{method:8s} {game:16s} {backend:8s} {seconds:8.1f} s", flush=True)
+    if done:
+        log_path = args["out"] / "compare.json"
+        log = json.loads(log_path.read_text()) if log_path.exists() else {"runs": []}
+        log["runs"].append({"command": "python -m deepcq.compare " + " ".join(argv), "wall_s": time.perf_counter() - t0,
+                            "finished": time.strftime("%Y-%m-%d %H:%M")})
+        dio.write_json(log_path, log)
+    path = write_docs(args)
+    print(f"wrote {path}")
+    for line in failed:
+        print(line, file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _timed(method, game, backend, trials, out, extra, cap):
+    return method, game, backend, run_one(method, game, backend, trials, out, extra, cap)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

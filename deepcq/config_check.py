@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 
-from deepcq.params import ESCAPES, PARTNERS, PRELEARN_STOPS
+from deepcq.params import DETECTORS, ESCAPES, PARTNERS, PRELEARN_STOPS
 
 
 def _is_int(v) -> bool:
@@ -47,6 +47,8 @@ RULES = {
     "escape_after": _int_at_least(1),
     "escape_probe": _int_at_least(1),
     "escape_window": _int_at_least(2),
+    "detector": ((lambda v: isinstance(v, str) and v in DETECTORS), f"one of {', '.join(DETECTORS)}"),
+    "detector_effect": ((lambda v: _is_number(v) and v >= 0), "a finite number >= 0"),
     "memory_limit": _int_at_least(1),
     "resume": _FLAG,
     "progress": _FLAG,

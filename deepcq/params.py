@@ -12,6 +12,9 @@ PARTNERS = ("random", "nearest", "significant", "experienced")
 ESCAPES = ("none", "probe")
 #: the run settings of the escape (top-level keys of the run config, fields of :class:`Params`)
 ESCAPE_KEYS = ("escape", "escape_after", "escape_probe", "escape_window")
+#: what the detector compares with the single-agent game (docs/behaviour.md 5, "Detector"): the immediate
+#: reward (the thesis) or the one-step return bootstrapped from the prelearned values
+DETECTORS = ("reward", "return")
 #: how prelearning decides its length: the thesis's fixed ``episodes``, or ``auto`` (stop once the tables
 #: CQ uses have converged, :mod:`deepcq.tabular.convergence`; ``episodes`` is then the cap)
 PRELEARN_STOPS = ("fixed", "auto")
@@ -49,6 +52,8 @@ class Params:
     escape_after: int = 500  # probe: the episode of the first probe (the gaps then double)
     escape_probe: int = 300  # probe: episodes without wU from the prelearned Q_k
     escape_window: int = 100  # probe: episodes compared before and after
+    detector: str = "reward"  # the thesis; return: the one-step return against the prelearned values
+    detector_effect: float = 0.5  # return: the least mean difference a window must show (half a move)
     prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)
 
     def __post_init__(self):
@@ -91,6 +96,12 @@ def check_params(p, prefix: str = "") -> None:
             value = getattr(p, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < (2 if name == "escape_window" else 1):
                 raise ValueError(f"{name} must be an integer >= {2 if name == 'escape_window' else 1}, got {value!r}")
+    if hasattr(p, "detector"):
+        if p.detector not in DETECTORS:
+            raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {p.detector!r}")
+        v = p.detector_effect
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
+            raise ValueError(f"detector_effect must be a finite number >= 0, got {v!r}")
     if hasattr(p, "stop"):
         if p.stop not in PRELEARN_STOPS:
             raise ValueError(f"{prefix}stop must be one of {', '.join(PRELEARN_STOPS)}, got {p.stop!r}")

@@ -38,12 +38,13 @@ NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_t
 LAST = 100  # episodes that make up the thesis's final statistics
 #: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
 #: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
-#: before the key), exact ties, no online offsets, no escape; None: settings that change no run of the
+#: before the key), exact ties, no online offsets, no escape, the reward detector; None: settings that change no run of the
 #: methods there were before them (the deep family's), compared as the resumed run's own values
 ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
               "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None,
               "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
-              "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100}
+              "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
+              "detector": "reward", "detector_effect": 0.5}
 
 
 ConfigError = rundir.ConfigError
@@ -102,6 +103,7 @@ def make_params(cfg: dict) -> Params:
     return Params(
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
         window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
+        detector=cfg.get("detector", "reward"), detector_effect=cfg.get("detector_effect", 0.5),
         **{k: cfg[k] for k in ESCAPE_KEYS if k in cfg},
         prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", *AUTO_FIELDS)
                              if k in pre}),
@@ -124,6 +126,12 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
                              f"{method.name} does not")
         if params.escape != "none" and cfg["backend"]["name"] != "tabular":
             raise ValueError(f"escape={params.escape} is built for backend=tabular only, "
+                             f"not backend={cfg['backend']['name']}")
+        if params.detector != "reward" and not method.prelearns:
+            raise ValueError(f"detector={params.detector} applies to the CQ family, which detects interference; "
+                             f"{method.name} does not")
+        if params.detector != "reward" and cfg["backend"]["name"] != "tabular":
+            raise ValueError(f"detector={params.detector} is built for backend=tabular only, "
                              f"not backend={cfg['backend']['name']}")
         # e.g. JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
         backend.check_fits(game, method, backend.check(cfg))

@@ -208,6 +208,7 @@ def _cq_segment_loop(
     n_states = q.shape[1]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
+    det = (er, er[:0], 0.0, gamma)  # the reward detector (detector=return is tabular only)
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
@@ -240,7 +241,7 @@ def _cq_segment_loop(
             sk, a, r = s[k], actions[k], reward[k]
             opened = aug_used[0]
             terminal = observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep,
-                               sw_break_deadlock, t_crit, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
+                               sw_break_deadlock, t_crit, q, det, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
                                aug_meta, aug_used, aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
             for row in range(opened, aug_used[0]):
                 _set_offsets(row, aug_meta, aug_q, g0, t_w, t_tgt_w, t_sizes, act, onehot, own, other, n_states,
@@ -446,6 +447,7 @@ def _base_segment_loop(
     n = pos.shape[0]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
+    det = (er, er[:0], 0.0, gamma)  # the reward detector (detector=return is tabular only)
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT

@@ -352,15 +352,30 @@ def choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, ep
 
 
 @njit(cache=True, inline="always")
-def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit, episode,
-           q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
+def differs(buf, mu, t_crit, effect):
+    """The detector's decision on a full window: significant (:func:`deepcq.detector.significant`) and,
+    when ``effect`` > 0, a mean at least ``effect`` away from ``mu``."""
+    if not significant(buf, mu, t_crit):
+        return False
+    if effect <= 0.0:
+        return True
+    mean = 0.0
+    for i in range(buf.shape[0]):
+        mean += buf[i]
+    return abs(mean / buf.shape[0] - mu) >= effect
+
+
+@njit(cache=True, inline="always")
+def detect(k, a, x, mu, effect, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit,
+           episode, q, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
            w2_keys, w2_rows, w2_buf, w2_n, w2_used):
-    """docs/behaviour.md 5 steps 3-5 for agent ``k``: the stage-1 and stage-2 tests and BD, opening pairs."""
+    """docs/behaviour.md 5 steps 3-5 for agent ``k``: the stage-1 and stage-2 tests of the detector's value
+    ``x`` against its single-agent prediction ``mu`` (:func:`detector_value`), and BD, opening pairs."""
     n, n_states, n_actions = s.shape[0], q.shape[1], q.shape[2]
     sk = s[k]
     row1 = sk * n_actions + a
-    full = push(w1_buf[k], w1_n[k], row1, r)
-    if full and er_n[k, sk, a] > 0 and significant(w1_buf[k, row1], er[k, sk, a], t_crit):
+    full = push(w1_buf[k], w1_n[k], row1, x)
+    if full and er_n[k, sk, a] > 0 and differs(w1_buf[k, row1], mu, t_crit, effect):
         for l in range(n):
             if l == k:
                 continue
@@ -376,13 +391,13 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
                 row2 = w2_used[0]
                 w2_used[0] += 1
                 sparse.insert(w2_keys, w2_rows, key2, row2)
-            full2 = push(w2_buf, w2_n, row2, r)
+            full2 = push(w2_buf, w2_n, row2, x)
             if full2 and sparse.lookup(aug_keys, aug_rows, aug_key(k, sk, s[l], n_states)) < 0:
-                if significant(w2_buf[row2], er[k, sk, a], t_crit):
+                if differs(w2_buf[row2], mu, t_crit, effect):
                     mean = 0.0
                     for i in range(w2_buf.shape[1]):
                         mean += w2_buf[row2, i]
-                    cause = BY_WAITING if mean / w2_buf.shape[1] > er[k, sk, a] else BY_COLLISION
+                    cause = BY_WAITING if mean / w2_buf.shape[1] > mu else BY_COLLISION
                     augment(k, sk, s[l], n_states, q, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
                              cause, episode)
     elif sw_break_deadlock and was_greedy and has_prev and not terminal and s_new[k] == prev_s[k]:
@@ -403,7 +418,22 @@ def detect(k, a, r, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_d
 
 
 @njit(cache=True, inline="always")
-def observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep, sw_break_deadlock, t_crit, q, er,
+def detector_value(k, a, r, terminal, s, s_new, det):
+    """What the detector's windows hold for agent ``k``'s step, and the single-agent value it is tested
+    against (docs/behaviour.md 5, "Detector"): ``detector=reward`` (the thesis; ``det_q`` empty) the
+    reward against ``ER_k(s_k, a)``; ``detector=return`` the one-step return bootstrapped from the
+    prelearned values, ``r + gamma max Q0_k(s'_k)`` (0 after the agent's last step), less what those
+    values predict for the step, ``Q0_k(s_k, a)``: 0 in the single-agent game, whatever the rewards.
+    ``det`` is ``(ER_k, Q0_k, least effect, gamma)`` (:func:`detector`)."""
+    er, det_q, _, gamma = det
+    if det_q.shape[0] == 0:
+        return r, er[k, s[k], a]
+    nxt = 0.0 if terminal else row_max(det_q[k, s_new[k]])
+    return r + gamma * nxt - det_q[k, s[k], a], 0.0
+
+
+@njit(cache=True, inline="always")
+def observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep, sw_break_deadlock, t_crit, q, det,
             er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, w2_keys, w2_rows, w2_buf,
             w2_n, w2_used):
     """docs/behaviour.md 5 steps 3-5 for an agent ``k`` that acted, in either backend's loop: its reward
@@ -412,9 +442,10 @@ def observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret,
     r = reward[k]
     ret[k] += r
     terminal = done or not active[k]
-    detect(k, actions[k], r, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k], sw_break_deadlock, t_crit,
-           ep[EP_INDEX], q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
-           w2_keys, w2_rows, w2_buf, w2_n, w2_used)
+    x, mu = detector_value(k, actions[k], r, terminal, s, s_new, det)
+    detect(k, actions[k], x, mu, det[2], terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k],
+           sw_break_deadlock, t_crit, ep[EP_INDEX], q, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta,
+           aug_used, aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
     return terminal
 
 
@@ -493,6 +524,8 @@ def cq_run(
     # method switches and parameters
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
     epsilon, alpha, gamma, t_crit, end_episode, partner,
+    # the detector (docs/behaviour.md 5): prelearned Q_k for detector=return (empty: the reward detector), least effect
+    det_q, det_effect,
     # learner state: Q_k, expected rewards, stage-1 windows
     q, er, er_n, w1_buf, w1_n,
     # augmented pairs (sparse): key map, Q rows, metadata, used rows, per-state counts, updates per row
@@ -516,7 +549,8 @@ def cq_run(
     return _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
+        partner, det_q, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
         trace_reward, loop_scratch(pos.shape[0]), no_stream(),
@@ -527,7 +561,8 @@ def cq_run(
 def _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        partner, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
+        partner, det_q, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
         trace_reward, scratch, rng,
@@ -536,6 +571,7 @@ def _cq_loop(
     n_states = q.shape[1]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
+    det = (er, det_q, det_effect, gamma)
     while ep[EP_INDEX] < end_episode:
         room, tgt = open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng,
                               s, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
@@ -574,7 +610,7 @@ def _cq_loop(
                 continue
             sk, a, r = s[k], actions[k], reward[k]
             terminal = observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret, ep,
-                               sw_break_deadlock, t_crit, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
+                               sw_break_deadlock, t_crit, q, det, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
                                aug_meta, aug_used, aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
             # 6: update
             if n_match[k] > 0:

@@ -159,6 +159,8 @@ class CQLearner:
         self.game, self.method, self.params = game, method, params
         self.state = CQState(game, pre, params.window)
         self.prelearned_q = pre.q  # escape=probe starts its probes from these
+        # detector=return tests steps against the prelearned values (Q_k itself moves under wU)
+        self.det_q = pre.q.copy() if params.detector == "return" else np.zeros((0,) + pre.q.shape[1:])
         self.t_crit = t_threshold(params.window, params.p_th)
         self.seed = seed
         self._seeded = False
@@ -204,6 +206,7 @@ class CQLearner:
                     game.random_placement, game.rewards, game.max_steps,
                     method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
                     params.epsilon, params.alpha, params.gamma, self.t_crit, end, params.partner_code,
+                    self.det_q, params.detector_effect if params.detector == "return" else 0.0,
                     st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
                     st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
                     st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,

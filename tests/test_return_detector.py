@@ -114,3 +114,43 @@ def test_bad_detector_settings_are_one_line(over, message):
     with pytest.raises(ConfigError) as info:
         check_config(_cfg(**over))
     assert message in str(info.value) and "\n" not in str(info.value)
+
+
+# -- the study (python -m deepcq.extensions detector) and its headline ----------------------------
+
+def test_study_page_on_a_tiny_budget(tmp_path):
+    """Two trials of 30 episodes on one game: three tables (one per collision reward), a row each, the
+    command on the page; the study's settings cannot be overridden."""
+    from deepcq.studies import extensions
+
+    argv = ["detector", "trials=2", "games=isr", "episodes=30", "prelearn.episodes=300", "max_steps=200",
+            f"out={tmp_path / 'out'}", f"docs={tmp_path}"]
+    assert extensions.main(argv) == 0
+    text = (tmp_path / extensions.PAGE).read_text()
+    assert "## Interference that changes no immediate reward" in text
+    assert "`python -m deepcq.extensions detector trials=2 games=isr" in text
+    rows = [ln for ln in text.splitlines() if ln.startswith("| isr | gpcq |")]
+    assert len(rows) == 3 and all(r.endswith("| 2 |") for r in rows)
+    for bad in ("detector=return", "rewards.collision=-1"):
+        assert extensions.main(["detector", bad]) == 2
+
+
+def test_return_detector_headline_on_a_reduced_budget(tmp_path):
+    """docs/extensions.md, "Interference that changes no immediate reward", on 3 trials of 300 episodes
+    (the page: 50 of 10,000): at collision reward -1 the reward detector opens no pair on ISR and GPCQ's
+    agents bounce against each other until the cap in every last episode, while the return detector
+    opens the collision pairs and finishes every one of them."""
+    from deepcq.run import load_records, run
+    from deepcq.studies.compare import final_steps
+    from deepcq.studies.reproduce import cell_config
+
+    out = {}
+    for d in ("reward", "return"):
+        cfg = cell_config("gpcq", "isr", 3, [f"detector={d}", "rewards.collision=-1", "episodes=300",
+                                             "prelearn.episodes=2000", "max_steps=300"])
+        run(cfg, tmp_path / d, log=lambda *_: None)
+        recs = [load_records(tmp_path / d, i) for i in range(3)]
+        out[d] = (final_steps(tmp_path / d), [r["augmented"][-1].sum() for r in recs],
+                  np.mean([r["truncated"][-100:].mean() for r in recs]))
+    assert out["reward"][1] == [0, 0, 0] and out["reward"][2] == 1.0
+    assert min(out["return"][1]) > 0 and out["return"][2] == 0.0 and out["return"][0].mean() < 10

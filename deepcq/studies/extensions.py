@@ -7,7 +7,8 @@ section of ``docs/extensions.md``.
 Studies (:data:`STUDIES`): ``partner`` (which matched pair an agent acts on when several match,
 docs/behaviour.md 5 step 2; the thesis's future work 3); ``stop`` (prelearning that decides its own
 length, ``prelearn.stop=auto``, docs/behaviour.md 4; future work 2); ``escape`` (GPCQwU's local minima,
-``escape=probe``, docs/behaviour.md 5; future work 4).  A study is a function from the parsed
+``escape=probe``, docs/behaviour.md 5; future work 4); ``detector`` (interference that changes no
+immediate reward, ``detector=return`` at three collision rewards, docs/behaviour.md 5; the thesis's issue 6).  A study is a function from the parsed
 arguments to its section; its cells are normal run directories (``out/STUDY/<game>/<method>-<setting>-seed0``)
 made by :func:`deepcq.run.run` from the configuration :func:`deepcq.studies.reproduce.cell_config` builds
 (``experiment=thesis``, the pursuit cap :data:`deepcq.studies.reproduce.PURSUIT_MAX_STEPS`, the shared
@@ -512,20 +513,178 @@ def escape_study(args: dict) -> str:
     return "\n".join(lines)
 
 
+# -- study: interference that changes no immediate reward ---------------------------------------
+
+#: every episode of the detector study is capped (the mazes too): where a detector is blind, GPCQ's agents
+#: bounce against each other for the whole cap, and at the thesis's 10,000 such a cell takes hours
+DETECTOR_MAX_STEPS = 1_000
+DETECTOR_GAMES = tuple(StudyGame(g, g, (f"max_steps={DETECTOR_MAX_STEPS}",)) for g in (
+    "tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3", "pursuit1", "pursuit2", "pursuit3", "pursuit4")) + tuple(
+    StudyGame(f"pursuit{i}", f"pursuit{i}", max_trials=10) for i in (5, 6, 7))  # GPCQ deadlocks there
+DETECTOR_METHODS = ("gpcq",)
+COLLISIONS = (-10, -1, 0)
+DETECTORS_STUDIED = ("reward", "return")
+
+
+def _detector_label(detector: str, collision: int) -> str:
+    return f"{detector}_c{abs(collision)}"
+
+
+def _far_pairs(d: Path, trials: int, game) -> tuple[int, int]:
+    """Pairs opened as collisions (all trials) and those among them whose two agents were more than two
+    moves apart (maze: by the walls, :func:`deepcq.envs.solve.distances_from`; pursuit: the Manhattan
+    distance of their offsets to the target, a lower bound), so that no joint step could make them meet."""
+    from deepcq.envs.solve import distances_from
+    from deepcq.run import load_tables
+    from deepcq.tabular.kernels import BY_COLLISION
+
+    far = total = 0
+    dist = {}
+    for i in range(trials):
+        pairs = load_tables(d, i)["aug_pairs"]
+        for _, s_k, s_l, cause, _ in pairs[pairs[:, 3] == BY_COLLISION]:
+            total += 1
+            if game.kind == "pursuit":
+                side = 2 * game.width - 1
+                apart = abs(s_k // side - s_l // side) + abs(s_k % side - s_l % side)
+            else:
+                if s_k not in dist:
+                    dist[s_k] = distances_from(game, int(s_k))
+                apart = dist[s_k][s_l] if dist[s_k][s_l] >= 0 else 10**9
+            far += apart > 2
+    return total, far
+
+
+def detector_study(args: dict) -> str:
+    """``detector=return`` against the thesis's reward detector, at three collision rewards; returns the section."""
+    from deepcq.studies.reproduce import cell_config
+    from deepcq.run import check_config
+
+    settings = {_detector_label(d, c): [f"detector={d}", f"rewards.collision={c}", "save_tables=all"]
+                for c in COLLISIONS for d in DETECTORS_STUDIED}
+    cells, stats, games = study_cells(args, "detector", settings)
+    n_tests = len(games) * len(args["methods"]) * len(COLLISIONS)
+    far = {}
+    for m, g, x in cells:
+        game = check_config(cell_config(m, g.base, 1, [*g.env]))[0]
+        far[(m, g.label, x)] = _far_pairs(cell_dir(args["out"], "detector", g.label, m, x), stats[(m, g.label, x)]
+                                          ["trials_done"], game)
+    lines = _detector_intro(args, games, n_tests)
+    verdicts = {}
+    for c in COLLISIONS:
+        lines += [f"**`rewards.collision={c}`**" + (" (the thesis's reward)" if c == -10 else ""), "",
+                  "| game | method | reward detector | return detector | ratio | p | pairs (reward / return) "
+                  "| collision pairs far apart (reward / return) | finished share (reward / return) | trials |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for g in games:
+            for m in args["methods"]:
+                a, b = (stats[(m, g.label, _detector_label(d, c))] for d in DETECTORS_STUDIED)
+                fa, fb = (far[(m, g.label, _detector_label(d, c))] for d in DETECTORS_STUDIED)
+                v = verdicts[(c, g.label, m)] = _against_random(a, b, ALPHA / max(n_tests, 1))
+                p_txt = f"**{_fmt_p(v['p'])}**" if v["verdict"] in ("fewer", "more") else _fmt_p(v["p"])
+                lines.append(f"| {g.label} | {m} | {_num(a['steps_mean'])} ± {_num(a['steps_std'])} | "
+                             f"{_num(b['steps_mean'])} ± {_num(b['steps_std'])} | {v['ratio']:.2f} "
+                             f"({v['lo']:.2f}-{v['hi']:.2f}) | {p_txt} | {a['pairs'].mean():.1f} / "
+                             f"{b['pairs'].mean():.1f} | {_share(fa)} / {_share(fb)} | {a['finished_share']:.3f} / "
+                             f"{b['finished_share']:.3f} | {b['trials_done']} |")
+        lines.append("")
+    return "\n".join(lines + _detector_evidence(verdicts, stats, far, args["methods"]))
+
+
+def _share(counts: tuple[int, int]) -> str:
+    total, far = counts
+    return "–" if total == 0 else f"{far}/{total}"
+
+
+def _detector_intro(args: dict, games: list[StudyGame], n_tests: int) -> list[str]:
+    produced = produced_by(args, "detector")
+    reduced = [g for g in games if g.max_trials is not None and g.max_trials < args["trials"]]
+    return [
+        "## Interference that changes no immediate reward (thesis issue 6)", "",
+        "**Question.** The thesis's detector compares immediate rewards (section 4.1.6: \"if an agent gets -1 for a "
+        "collision, CQ-learning does not detect any differences\"). With `rewards.collision=-1` a collision costs "
+        "what a move costs; the agent only bounces back and stays one move further from its goal. Can a detector "
+        "that looks at returns see it?", "",
+        "**The detector** `detector=return` (docs/behaviour.md 5, \"Detector\"; `deepcq.tabular.kernels."
+        "detector_value`). Every window holds the step's one-step return bootstrapped from the prelearned values, "
+        "less what those values predict for it: `x = r + gamma max_a Q0_k(s'_k, a) - Q0_k(s_k, a_k)` (0 after the "
+        "agent's last step). `Q0_k` is the prelearned table, kept apart from `Q_k` (which wU moves). In the "
+        "single-agent game with converged values, `x` is 0 for every step, whatever the rewards. A bounce at "
+        "collision reward -1 gives `x = -1 + V(s) - V(s) = -1`: a move lost. Both stages are the thesis's: the same "
+        "windows of 20, the same t-test against 0 instead of `ER_k`, stage 2 per other agent's state. One rule is "
+        "added (`detector_effect`, default 0.5): a significant window must also be at least half a move away from "
+        "its prediction. A t-test calls any constant window that differs from its mean significant, and prelearned "
+        "values carry float residues (a window of -4e-16 opened a pair in the test "
+        "`tests/test_return_detector.py::test_a_bias_below_the_least_effect_is_not_interference_and_above_it_is`).",
+        "",
+        "**Against FCQ-learning** (De Hauwere, Vrancx and Nowé, 2011), as we read it: FCQ compares the returns an "
+        "agent samples to the end of its episode with its single-agent values, with a Kolmogorov-Smirnov test, and "
+        "then looks back at the other agents' earlier states to coordinate before the interference happens. Ours "
+        "differs in three ways. It looks one step ahead and bootstraps from the prelearned values, so exploration "
+        "later in the episode adds no noise. It keeps CQ's t-test and its two stages. It flags the state where the "
+        "interference happens, as CQ does, not an earlier one.", "",
+        "**What it cannot see.** At `rewards.collision=0` a bounce costs nothing: `x = 0 + V(s) - Q0(s, a) = 0`. "
+        "With gamma 1 the agent's return does not change at all, however often it bounces. Only the episode gets "
+        "longer. No detector of the agent's own reward or return can see that, and the tables below show it. The "
+        "thesis's reward detector does see it, because the reward 0 differs from a move's -1. It opens those pairs "
+        "as waiting.", "",
+        f"Produced by: {produced}. Protocol: reproduce's cells (`experiment=thesis`: 10,000 prelearning episodes "
+        "shared by the trials, prelearned per collision reward, 10,000 episodes, trial i seeded i)"
+        + (f" with the overrides `{' '.join(args['extra'])}`" if args["extra"] else "")
+        + f"; every episode capped at {DETECTOR_MAX_STEPS:,} steps, the mazes' too (a deviation: where a detector is "
+        "blind, GPCQ's agents bounce against each other until the cap, and at the thesis's 10,000 such a cell would "
+        "take hours; the collision -10 rows therefore differ slightly from docs/results.md's). Trials per cell: "
+        + ", ".join(f"{g.label} {g.trials(args['trials'])}" for g in games)
+        + (f" ({', '.join(g.label for g in reduced)}: GPCQ deadlocks there and every trial runs 10,000 capped "
+           "episodes)" if reduced else "")
+        + ". Ratio: mean steps with the return detector / with the reward detector, with a 95 % bootstrap "
+        "interval over trials; p: Welch's t-test of the trials' final means (`–`: both constant); **bold**: "
+        f"p < {ALPHA} / {n_tests} (Bonferroni over the section). Pairs: augmented pairs of all agents at the end of "
+        "a trial, the mean over trials. Collision pairs far apart: of the pairs opened as collisions (all trials), "
+        "those whose two agents were more than two moves apart, so that no joint step could make them meet. These "
+        "are false detections, which the solver can tell (maze: distances through the walls; pursuit: the "
+        "Manhattan distance of the two offsets, a lower bound). Pairs opened as waiting are not counted: an agent "
+        "on its goal waits for the others wherever they are.", ""]
+
+
+def _detector_evidence(verdicts: dict, stats: dict, far: dict, methods) -> list[str]:
+    lines = ["**Evidence** (counted from the tables, at the bold level).", ""]
+    for c in COLLISIONS:
+        mine = {k: v for k, v in verdicts.items() if k[0] == c}
+        by = {v: [f"{g} ({x['ratio']:.2f}x)" for (_, g, _), x in mine.items() if x["verdict"] == v]
+              for v in ("fewer", "more", "same", "identical")}
+        pairs = {d: sum(stats[(m, g, _detector_label(d, c))]["pairs"].mean() for (_, g, m) in mine)
+                 for d in DETECTORS_STUDIED}
+        falses = {d: [sum(x) for x in zip(*(far[(m, g, _detector_label(d, c))] for (_, g, m) in mine))]
+                  for d in DETECTORS_STUDIED}
+        lines.append(
+            f"- `rewards.collision={c}`: the return detector takes fewer steps on {len(by['fewer'])} of {len(mine)} "
+            "games" + (f" ({'; '.join(by['fewer'])})" if by["fewer"] else "") + f", more on {len(by['more'])}"
+            + (f" ({'; '.join(by['more'])})" if by["more"] else "") + f", no difference at that level on "
+            f"{len(by['same'])}" + (f" ({'; '.join(by['same'])})" if by["same"] else "")
+            + (f", identical records on {len(by['identical'])} ({'; '.join(by['identical'])})" if by["identical"]
+               else "")
+            + f". Pairs per trial, summed over the games: {pairs['reward']:.0f} (reward) against "
+            f"{pairs['return']:.0f} (return). Collision pairs opened far apart: {falses['reward'][1]} of "
+            f"{falses['reward'][0]} (reward) against {falses['return'][1]} of {falses['return'][0]} (return).")
+    return lines
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
     """A study: the function that runs it and returns its section, its games and methods, and the run
-    setting it varies (which an extra override must not set)."""
+    settings it varies (which an extra override must not set)."""
 
     run: object
     games: tuple[StudyGame, ...]
     methods: tuple[str, ...]
-    varies: str
+    varies: tuple[str, ...]
 
 
-STUDIES = {"partner": Study(partner_study, PARTNER_GAMES, PARTNER_METHODS, "partner"),
-           "stop": Study(stop_study, STOP_GAMES, STOP_METHODS, "prelearn.stop"),
-           "escape": Study(escape_study, ESCAPE_GAMES, ESCAPE_METHODS, "escape")}
+STUDIES = {"partner": Study(partner_study, PARTNER_GAMES, PARTNER_METHODS, ("partner",)),
+           "stop": Study(stop_study, STOP_GAMES, STOP_METHODS, ("prelearn.stop",)),
+           "escape": Study(escape_study, ESCAPE_GAMES, ESCAPE_METHODS, ("escape",)),
+           "detector": Study(detector_study, DETECTOR_GAMES, DETECTOR_METHODS, ("detector", "rewards.collision"))}
 
 
 # -- command line --------------------------------------------------------------------------------
@@ -544,7 +703,7 @@ def parse_args(argv: list[str]) -> dict:
     extra = split_key_values(rest, opts)
     for arg in extra:
         key = arg.partition("=")[0]
-        if key.lstrip("+~") == varies:
+        if key.lstrip("+~") in varies:
             raise ValueError(f"{key} is what the {study} study varies; it cannot be set")
     try:
         trials, jobs = int(opts["trials"]), int(opts["jobs"])

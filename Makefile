@@ -38,6 +38,7 @@ extensions: $(STAMP)
 	$(BIN)/python -m deepcq.extensions partner $(ARGS)
 	$(BIN)/python -m deepcq.extensions stop $(ARGS)
 	$(BIN)/python -m deepcq.extensions escape $(ARGS)
+	$(BIN)/python -m deepcq.extensions detector $(ARGS)
 
 docs: $(STAMP)
 	$(BIN)/python -m deepcq.envs.docs

@@ -22,7 +22,7 @@ escape: none           # GPCQwU's local minima: none (thesis) or probe (deepcq/t
 escape_after: 500      # probe: episode of the first probe (the gaps then double)
 escape_probe: 300      # probe: episodes without wU from the prelearned Q_k
 escape_window: 100     # probe: episodes compared before and after (Welch, one-sided p < 0.05)
-detector: reward       # what the detector tests: reward (thesis) or return (one-step return against the prelearned Q_k; tabular)
+detector: reward       # what the detector tests: reward (thesis) or return (one-step return against the prelearned Q_k)
 detector_effect: 0.5   # return: the least mean difference from the prediction a window must show (half a move)
 rewards:
   move: -1.0

@@ -130,9 +130,6 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
         if params.detector != "reward" and not method.prelearns:
             raise ValueError(f"detector={params.detector} applies to the CQ family, which detects interference; "
                              f"{method.name} does not")
-        if params.detector != "reward" and cfg["backend"]["name"] != "tabular":
-            raise ValueError(f"detector={params.detector} is built for backend=tabular only, "
-                             f"not backend={cfg['backend']['name']}")
         # e.g. JSQ/JSAQ refuse here, before anything is allocated or written (one line, exit 2 from the CLI)
         backend.check_fits(game, method, backend.check(cfg))
     except (ValueError, KeyError, TypeError) as exc:

@@ -90,6 +90,27 @@ def test_the_prelearned_values_stay_the_prediction_while_wu_moves_q_k():
     assert np.array_equal(lrn.det_q, before)
 
 
+def test_the_mlp_backend_takes_the_detector():
+    """The neural loop calls the same step, with the prelearned networks' values as ``Q0``: a bounce
+    leaves the agent where it was, so for its greedy action ``x = r + max Q0(s) - Q0(s, a) = r = -1``
+    however good those values are."""
+    import torch
+
+    from deepcq.neural import MLPConfig, build_cq
+
+    torch.set_num_threads(1)
+    game = maze_game(HEAD_ON, rewards={"collision": -1.0}, max_steps=1)
+    pre = prelearn(game, Prelearn(episodes=500), seed=0)
+    opened = {}
+    for d in ("reward", "return"):
+        cfg = MLPConfig(prelearn_episodes=500, hidden=(16,))
+        lrn, _ = build_cq(game, get_method("gcq"), Params(epsilon=0.0, detector=d), 0, cfg, pre=pre)
+        for _, res in lrn.train(40):
+            pass
+        opened[d] = lrn.aug_meta[0, : lrn.aug_used[0, 0], :3].tolist()
+    assert opened["reward"] == [] and [0, 0, 2] in opened["return"] and [1, 2, 0] in opened["return"]
+
+
 def test_the_default_is_the_thesis_reward_detector():
     assert Params().detector == "reward"
     lrn, _ = _learner(HEAD_ON, collision=-10.0)
@@ -108,7 +129,6 @@ def _cfg(**over):
     ({"detector": "bogus"}, "detector must be one of reward, return, got 'bogus'"),
     ({"detector_effect": -1}, "detector_effect must be a finite number >= 0, got -1"),
     ({"detector": "return", "method": "independent"}, "detector=return applies to the CQ family"),
-    ({"detector": "return", "backend": "mlp"}, "detector=return is built for backend=tabular only"),
 ])
 def test_bad_detector_settings_are_one_line(over, message):
     with pytest.raises(ConfigError) as info:

@@ -633,7 +633,8 @@ def _detector_intro(args: dict, games: list[StudyGame], n_tests: int) -> list[st
         + (f" with the overrides `{' '.join(args['extra'])}`" if args["extra"] else "")
         + f"; every episode capped at {DETECTOR_MAX_STEPS:,} steps, the mazes' too (a deviation: where a detector is "
         "blind, GPCQ's agents bounce against each other until the cap, and at the thesis's 10,000 such a cell would "
-        "take hours; the collision -10 rows therefore differ slightly from docs/results.md's). Trials per cell: "
+        "take hours; a trial none of whose episodes reaches the cap has the uncapped protocol's records). Trials per "
+        "cell: "
         + ", ".join(f"{g.label} {g.trials(args['trials'])}" for g in games)
         + (f" ({', '.join(g.label for g in reduced)}: GPCQ deadlocks there and every trial runs 10,000 capped "
            "episodes)" if reduced else "")
@@ -667,6 +668,13 @@ def _detector_evidence(verdicts: dict, stats: dict, far: dict, methods) -> list[
             + f". Pairs per trial, summed over the games: {pairs['reward']:.0f} (reward) against "
             f"{pairs['return']:.0f} (return). Collision pairs opened far apart: {falses['reward'][1]} of "
             f"{falses['reward'][0]} (reward) against {falses['return'][1]} of {falses['return'][0]} (return).")
+    lines += [
+        "- Where it does not help, by construction: at collision reward 0 a bounce has `x = 0`, so the return "
+        "detector opens no collision pair, and where the agents only meet by bouncing GPCQ stays deadlocked "
+        "until the cap, as it does under the reward detector at -1. The collision pairs opened far apart come "
+        "from stage 2, which both detectors share: once stage 1 is significant, every other agent's state gets "
+        "a window, so with three agents a bystander's state is opened with the real partner's. No detector "
+        "here fixes that."]
     return lines
 
 

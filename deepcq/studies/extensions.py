@@ -617,7 +617,9 @@ def _detector_intro(args: dict, games: list[StudyGame], n_tests: int) -> list[st
         "values carry float residues (a window of -4e-16 opened a pair in the test "
         "`tests/test_return_detector.py::test_a_bias_below_the_least_effect_is_not_interference_and_above_it_is`).",
         "",
-        "**Against FCQ-learning** (De Hauwere, Vrancx and Nowé, 2011), as we read it: FCQ compares the returns an "
+        "**Against FCQ-learning** (De Hauwere, Vrancx and Nowé, 2011), as we know it from its published "
+        "summaries (the paper itself was not among the sources this project could read, so this account may be "
+        "wrong in detail): FCQ compares the returns an "
         "agent samples to the end of its episode with its single-agent values, with a Kolmogorov-Smirnov test, and "
         "then looks back at the other agents' earlier states to coordinate before the interference happens. Ours "
         "differs in three ways. It looks one step ahead and bootstraps from the prelearned values, so exploration "

@@ -520,7 +520,8 @@ def escape_study(args: dict) -> str:
 DETECTOR_MAX_STEPS = 1_000
 DETECTOR_GAMES = tuple(StudyGame(g, g, (f"max_steps={DETECTOR_MAX_STEPS}",)) for g in (
     "tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3", "pursuit1", "pursuit2", "pursuit3", "pursuit4")) + tuple(
-    StudyGame(f"pursuit{i}", f"pursuit{i}", max_trials=10) for i in (5, 6, 7))  # GPCQ deadlocks there
+    StudyGame(f"pursuit{i}", f"pursuit{i}", max_trials=10) for i in (5, 6, 7)) + (  # GPCQ deadlocks there
+    generated(12, 4, 16),)
 DETECTOR_METHODS = ("gpcq",)
 COLLISIONS = (-10, -1, 0)
 DETECTORS_STUDIED = ("reward", "return")

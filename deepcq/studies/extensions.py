@@ -676,7 +676,7 @@ def _detector_evidence(verdicts: dict, stats: dict, far: dict, methods) -> list[
         "detector opens no collision pair, and where the agents only meet by bouncing GPCQ stays deadlocked "
         "until the cap, as it does under the reward detector at -1. The collision pairs opened far apart come "
         "from stage 2, which both detectors share: once stage 1 is significant, every other agent's state gets "
-        "a window, so with three agents a bystander's state is opened with the real partner's. No detector "
+        "a window, so with three or more agents a bystander's state is opened with the real partner's. No detector "
         "here fixes that."]
     return lines
 

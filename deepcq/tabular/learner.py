@@ -21,10 +21,14 @@ from deepcq.tabular import convergence, kernels, sparse
 DEFAULT_MEMORY_LIMIT = 4 * 2**30
 
 
+#: prelearning episodes per compiled call under ``stop=fixed`` (Ctrl-C is seen between calls)
+PRELEARN_CHUNK = 2_000
+
+
 def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
     """Each agent alone in its single-agent game (pursuit: one shared run, random placements).
 
-    ``stop=fixed`` (the thesis) runs ``params.episodes`` in one compiled call; ``auto`` runs chunks of
+    ``stop=fixed`` (the thesis) runs ``params.episodes`` in calls of :data:`PRELEARN_CHUNK`; ``auto`` runs chunks of
     ``check_every`` episodes on the same tables and random stream until :mod:`deepcq.tabular.convergence`
     says they have converged, at most ``episodes``.  Agents are prelearned one after the other, each
     stopping on its own tables; ``steps`` is padded with 0 past an agent's last episode
@@ -39,7 +43,10 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
         count = np.zeros(game.n_states * 4, dtype=np.int64)
         st = np.zeros(params.episodes, dtype=np.int64)
         if params.stop == "fixed":
-            _prelearn_episodes(single, params, params.episodes, q, buf, count, st)
+            # in chunks: a compiled call cannot be interrupted, and Ctrl-C must not wait for millions of
+            # episodes (the chunks continue the same tables and random stream: the same result)
+            for at in range(0, params.episodes, PRELEARN_CHUNK):
+                _prelearn_episodes(single, params, min(PRELEARN_CHUNK, params.episodes - at), q, buf, count, st[at:])
         else:
             monitor = convergence.Monitor(single, window, params.stable_checks)
             done = 0

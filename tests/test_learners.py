@@ -468,3 +468,17 @@ def test_prelearning_estimates_er_over_the_run_s_window_and_keys_the_cache_by_it
     assert run_prelearn(game, Params(prelearn=Prelearn(episodes=300)).prelearn, 0).er_n.max() == 20
     assert game_digest(game, short.prelearn, 0) != game_digest(game, Prelearn(episodes=300), 0)
     assert game_digest(game, Prelearn(episodes=300), 0) == game_digest(game, Prelearn(episodes=300, window=20), 0)
+
+
+def test_prelearning_in_chunks_gives_the_tables_of_one_call(monkeypatch):
+    """Fixed-length prelearning runs in compiled calls of ``PRELEARN_CHUNK`` episodes (so Ctrl-C is
+    seen between them); the chunks go on with the same tables and random stream."""
+    from deepcq.tabular import learner as tab
+
+    game = maze_game("isr")
+    pres = []
+    for chunk in (10**9, 333):
+        monkeypatch.setattr(tab, "PRELEARN_CHUNK", chunk)
+        pres.append(prelearn(game, Prelearn(episodes=1500), seed=4))
+    one_call, chunked = ((p.q, p.er, p.er_n, p.steps) for p in pres)
+    assert all(np.array_equal(a, b) for a, b in zip(one_call, chunked))

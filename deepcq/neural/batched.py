@@ -35,7 +35,7 @@ from deepcq.tabular import sparse
 #: arrays with one row per trial, and with one row per network, that a batch shrinks when trials finish
 PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
              "aug_n", "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng",
-             "status", "q", "det_q", "trial_ids")
+             "status", "q", "det_q", "det_mu", "trial_ids")
 PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
                "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
 PAIR_ROWS = 1024  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
@@ -141,6 +141,7 @@ class BatchedCQ:
         # detector=return tests steps against the prelearned values (Q_k itself moves under wU)
         self.det_q = self.q.copy() if params.detector == "return" else np.zeros((B, 0, S, 4), np.float32)
         self.det_effect = params.detector_effect if params.detector == "return" else 0.0
+        self.det_mu = self.er if params.detector == "reward" else np.zeros_like(self.er)
         self.q_tgt_tab = self._q_at_all_states(self.q_tgt if self.wu else self.qn)
 
     # -- memory shared with the compiled loops ----------------------------------------------------
@@ -285,7 +286,7 @@ class BatchedCQ:
                 g.nbr, g.cell_rc, g.height, g.width, starts, g.goals, g.target, g.random_placement, g.rewards,
                 g.max_steps, m.greedy, m.pessimistic, m.break_deadlock, m.update_unaugmented,
                 self.params.epsilon, self.t_crit, episodes, cfg.train_every, self.params.partner_code,
-                cfg.tie_tolerance, cfg.offset_td, self.params.gamma, self.det_q, self.det_effect,
+                cfg.tie_tolerance, cfg.offset_td, self.params.gamma, self.det_q, self.det_mu, self.det_effect,
                 self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
                 self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n, self.aug_n,
                 self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,

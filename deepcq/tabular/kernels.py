@@ -424,7 +424,8 @@ def detector_value(k, a, r, terminal, s, s_new, det):
     reward against ``ER_k(s_k, a)``; ``detector=return`` the one-step return bootstrapped from the
     prelearned values, ``r + gamma max Q0_k(s'_k)`` (0 after the agent's last step), less what those
     values predict for the step, ``Q0_k(s_k, a)``: 0 in the single-agent game, whatever the rewards.
-    ``det`` is ``(ER_k, Q0_k, least effect, gamma)`` (:func:`detector`)."""
+    ``det`` is ``(mu table, Q0_k, least effect, gamma)``: the mu table is ``ER_k`` for the reward detector
+    and zeros for the return detector (the partner rule ``significant`` ranks windows against it too)."""
     er, det_q, _, gamma = det
     if det_q.shape[0] == 0:
         return r, er[k, s[k], a]
@@ -524,8 +525,9 @@ def cq_run(
     # method switches and parameters
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
     epsilon, alpha, gamma, t_crit, end_episode, partner,
-    # the detector (docs/behaviour.md 5): prelearned Q_k for detector=return (empty: the reward detector), least effect
-    det_q, det_effect,
+    # the detector (docs/behaviour.md 5): prelearned Q_k for detector=return (empty: the reward detector), what
+    # the windows are tested against per (agent, state, action) (ER_k; zeros for detector=return), least effect
+    det_q, det_mu, det_effect,
     # learner state: Q_k, expected rewards, stage-1 windows
     q, er, er_n, w1_buf, w1_n,
     # augmented pairs (sparse): key map, Q rows, metadata, used rows, per-state counts, updates per row
@@ -549,7 +551,7 @@ def cq_run(
     return _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        partner, det_q, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        partner, det_q, det_mu, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
         aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
@@ -561,7 +563,7 @@ def cq_run(
 def _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        partner, det_q, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        partner, det_q, det_mu, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
         aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
@@ -571,7 +573,7 @@ def _cq_loop(
     n_states = q.shape[1]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
-    det = (er, det_q, det_effect, gamma)
+    det = (det_mu, det_q, det_effect, gamma)
     while ep[EP_INDEX] < end_episode:
         room, tgt = open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng,
                               s, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)
@@ -591,8 +593,8 @@ def _cq_loop(
                         trace_action(trace_info, t, k, -1, 0, -1, -1)
                 continue
             m = choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
-                              n_match, match_agent, match_row, rng, partner, pos, cell_rc, er, aug_n, w2_keys, w2_rows,
-                              w2_buf, w2_n)
+                              n_match, match_agent, match_row, rng, partner, pos, cell_rc, det_mu, aug_n, w2_keys,
+                              w2_rows, w2_buf, w2_n)
             if trace_cells is not None:
                 if ep[EP_INDEX] == trace_ep:
                     with_l = match_agent[k, m] if m >= 0 else -1

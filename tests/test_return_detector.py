@@ -174,3 +174,31 @@ def test_return_detector_headline_on_a_reduced_budget(tmp_path):
                   np.mean([r["truncated"][-100:].mean() for r in recs]))
     assert out["reward"][1] == [0, 0, 0] and out["reward"][2] == 1.0
     assert min(out["return"][1]) > 0 and out["return"][2] == 0.0 and out["return"][0].mean() < 10
+
+
+def test_partner_significant_ranks_windows_against_the_detector_s_prediction():
+    """Under ``detector=return`` the stage-2 windows hold ``x`` (0 when nothing interferes), so the
+    ``significant`` rule ranks them against 0, not against ``ER_k``: agent 0's window with agent 1
+    (a move lost at every step) is then the stronger one."""
+    from deepcq.tabular import sparse
+
+    n, S = 3, 4
+    s = np.array([0, 1, 2])
+    keys, rows = sparse.new_map(16)
+    w2_buf, w2_n = np.zeros((2, 20)), np.full(2, 20)
+    w2_buf[0] = -1.0  # with agent 1: x = -1 every time
+    w2_buf[1] = np.tile([0.0, -0.5], 10)  # with agent 2: x of 0 and -0.5
+    for row, l in enumerate((1, 2)):
+        sparse.insert(keys, rows, kernels.w2_key(0, s[0], 0, s[l], S, 4), row)
+    match_agent = np.array([[1, 2], [0, 0], [0, 0]])
+    match_row, aug_n = np.zeros((n, 2), np.int64), np.zeros(4, np.int64)
+    pos, cell_rc = np.zeros(n, np.int64), np.zeros((S, 2), np.int64)
+
+    def score(mu, m):
+        return kernels.partner_score(kernels.SIGNIFICANT, 0, m, s, pos, cell_rc, mu, match_agent, match_row, aug_n,
+                                     keys, rows, w2_buf, w2_n)
+
+    er = np.full((n, S, 4), -1.0)  # what the reward detector tests against: a move's reward
+    assert score(er, 1) > score(er, 0)  # against -1, the constant -1 window is no evidence at all
+    zeros = np.zeros_like(er)
+    assert score(zeros, 0) > score(zeros, 1)  # against 0 it is the strongest (|t| = inf, a whole move)

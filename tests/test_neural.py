@@ -406,3 +406,23 @@ def test_claim_offset_td_breaks_the_four_agent_bd_deadlocks():
         steps = np.load(out / "trials" / "trial_000.npz")["steps"]
         capped[step] = int((steps[3:] >= 2000).sum())
     assert capped[0.0] >= 8 and capped[0.1] <= 3, capped
+
+
+def test_row_adam_equals_sparse_adam_bit_for_bit():
+    """The offsets' optimiser (:class:`deepcq.neural.row_adam.RowAdam`) is SparseAdam's rule on the
+    touched rows: 200 steps of random rows and gradients give the same bits as ``torch.optim.SparseAdam``."""
+    from deepcq.neural.row_adam import RowAdam
+
+    gen = torch.Generator().manual_seed(0)
+    ours = torch.randn(64, 4, generator=gen)
+    theirs = torch.nn.Parameter(ours.clone())
+    row_adam, sparse_adam = RowAdam(ours, lr=0.005), torch.optim.SparseAdam([theirs], lr=0.005)
+    for _ in range(200):
+        rows = torch.unique(torch.randint(0, 64, (12,), generator=gen), sorted=True)
+        grad = torch.randn(len(rows), 4, generator=gen) * 10 ** torch.randint(-6, 2, (1,), generator=gen).item()
+        row_adam.step(rows, grad)
+        theirs.grad = torch.sparse_coo_tensor(rows.unsqueeze(0), grad, theirs.shape, is_coalesced=True)
+        sparse_adam.step()
+    state = sparse_adam.state[theirs]
+    assert torch.equal(ours, theirs.data)
+    assert torch.equal(row_adam.exp_avg, state["exp_avg"]) and torch.equal(row_adam.exp_avg_sq, state["exp_avg_sq"])

@@ -25,6 +25,7 @@ from deepcq.methods import Method
 from deepcq.neural import kernels
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import compiled_features
+from deepcq.neural.row_adam import RowAdam
 from deepcq.neural.stacked import Stacked
 from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.params import Params
@@ -89,7 +90,7 @@ class BatchedCQ:
         if self.wu:
             groups.append({"params": self.qn.params, "lr": cfg.wu_lr})
         self.opt = torch.optim.Adam(groups, fused=True)
-        self.sparse_opt = torch.optim.SparseAdam([self.offsets], lr=cfg.offset_lr) if cfg.aug_offset == "learned" else None
+        self.sparse_opt = RowAdam(self.offsets, lr=cfg.offset_lr) if cfg.aug_offset == "learned" else None
         # discrete state, stacked over trials (as the tabular CQState)
         W = params.window
         self.er = np.ascontiguousarray(np.stack([p.er for p in pres]), np.float64)
@@ -231,10 +232,7 @@ class BatchedCQ:
         self.offsets.grad = None
         self.offsets.data = fn(self.offsets.data)
         if self.sparse_opt is not None:
-            for st in self.sparse_opt.state.values():
-                for name in ("exp_avg", "exp_avg_sq"):
-                    if name in st:
-                        st[name] = fn(st[name])
+            self.sparse_opt.map_state(fn)
         self.off_tgt, self.aug_tgt = fn(self.off_tgt), fn(self.aug_tgt)
         self._views()
 
@@ -389,29 +387,24 @@ class BatchedCQ:
             count = count + valid_own * M
         per_trial = sse.view(B, n).sum(1) / count.view(B, n).sum(1).clamp(min=1.0)
         self.opt.zero_grad(set_to_none=True)
-        if self.sparse_opt is not None:
-            self.sparse_opt.zero_grad(set_to_none=True)
         per_trial.sum().backward()
-        if self.sparse_opt is not None:
-            self.offsets.grad = self._row_grads(flat_rows, off.grad)
         if cfg.grad_clip > 0:
             self._clip(cfg.grad_clip)
         self.opt.step()
         if self.sparse_opt is not None:
-            self.sparse_opt.step()
+            self.sparse_opt.step(*self._row_grads(flat_rows, off.grad))
         self.train_steps += 1
         self._sync_targets()
         self._pull()
 
-    def _row_grads(self, rows: torch.Tensor, per_sample: torch.Tensor) -> torch.Tensor:
-        """The offsets' sparse gradient: each sampled row's sample gradients summed in sample order
-        (``index_add_``), so a row's sum does not depend on the other trials' rows the way
-        ``coalesce()``'s summation order of duplicates does."""
+    def _row_grads(self, rows: torch.Tensor, per_sample: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The offsets' gradient as (unique rows, their gradients): each sampled row's sample gradients
+        summed in sample order (``index_add_``), so a row's sum does not depend on the other trials' rows
+        the way ``coalesce()``'s summation order of duplicates does."""
         unique, inverse = torch.unique(rows.view(-1), sorted=True, return_inverse=True)
         summed = torch.zeros((len(unique), 4), dtype=per_sample.dtype, device=per_sample.device)
         summed.index_add_(0, inverse, per_sample.view(-1, 4))
-        return torch.sparse_coo_tensor(unique.unsqueeze(0), summed, self.offsets.shape, is_coalesced=True,
-                                       check_invariants=False)
+        return unique, summed
 
     @torch.no_grad()
     def _clip(self, max_norm: float) -> None:

@@ -99,7 +99,7 @@ def test_pair_tables_grow_by_rows_without_changing_results(short, monkeypatch):
             assert L.aug_row(k, sk, sl) == opened.index((k, sk, sl))
         [(_, result)] = list(L.train(40))
         assert L.aug_q.shape[1] >= L.aug_used[0, 0] and L.offsets.shape[0] == L.aug_q.shape[1] + 1
-        runs.append((result, L.sparse_opt.state))
+        runs.append((result, L.sparse_opt.exp_avg))
     (small, st_small), (big, st_big) = runs
     assert small.tables["aug_offsets"].shape[0] >= len(opened)
     for f in ("steps", "returns", "augmented"):
@@ -107,10 +107,9 @@ def test_pair_tables_grow_by_rows_without_changing_results(short, monkeypatch):
     leaves = torch.utils._pytree.tree_leaves
     for a, b in zip(leaves(small.tables), leaves(big.tables)):
         assert torch.equal(a, b)
-    (s1,), (s2,) = st_small.values(), st_big.values()
     used = small.tables["aug_offsets"].shape[0]
-    cap_small, cap_big = s1["exp_avg"].shape[0] - 1, s2["exp_avg"].shape[0] - 1
-    assert torch.equal(s1["exp_avg"][:used], s2["exp_avg"][:used]) and cap_small < cap_big
+    cap_small, cap_big = st_small.shape[0] - 1, st_big.shape[0] - 1
+    assert torch.equal(st_small[:used], st_big[:used]) and cap_small < cap_big
 
 
 def _targets(L, rows):
@@ -421,7 +420,8 @@ def test_row_adam_equals_sparse_adam_bit_for_bit():
         rows = torch.unique(torch.randint(0, 64, (12,), generator=gen), sorted=True)
         grad = torch.randn(len(rows), 4, generator=gen) * 10 ** torch.randint(-6, 2, (1,), generator=gen).item()
         row_adam.step(rows, grad)
-        theirs.grad = torch.sparse_coo_tensor(rows.unsqueeze(0), grad, theirs.shape, is_coalesced=True)
+        theirs.grad = torch.sparse_coo_tensor(rows.unsqueeze(0), grad, theirs.shape, is_coalesced=True,
+                                              check_invariants=True)
         sparse_adam.step()
     state = sparse_adam.state[theirs]
     assert torch.equal(ours, theirs.data)

@@ -5,7 +5,7 @@ every agent (network ``g = b * n + k`` of :class:`~deepcq.neural.stacked.Stacked
 target copies, the per-pair offsets, its replay rings, its discrete detector state, its random
 stream and its records.  A *round* is ``train_every`` joint steps of every trial in one compiled call
 (:func:`deepcq.neural.kernels.cq_segments`) and then one training step of every network: one batched
-forward and backward pass, one fused Adam step, one SparseAdam step of the offsets.  The optimisers
+forward and backward pass, one fused Adam step, one row-wise SparseAdam step of the offsets.  The optimisers
 step every round for every trial (before a network has data its gradient is 0 and so is its update),
 so a trial's step count is its round count and its results do not depend on the other trials of
 its batch.
@@ -227,7 +227,7 @@ class BatchedCQ:
         self._map_pair_tables(relayout)
 
     def _map_pair_tables(self, fn) -> None:
-        """Replace every per-pair tensor (offsets, their SparseAdam state, target offsets and values) by
+        """Replace every per-pair tensor (offsets, their optimiser state, target offsets and values) by
         ``fn`` of it; the offsets stay the same Parameter object, so the optimiser keeps it."""
         self.offsets.grad = None
         self.offsets.data = fn(self.offsets.data)

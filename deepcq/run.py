@@ -103,8 +103,7 @@ def make_params(cfg: dict) -> Params:
     return Params(
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
         window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
-        detector=cfg.get("detector", "reward"), detector_effect=cfg.get("detector_effect", 0.5),
-        **{k: cfg[k] for k in ESCAPE_KEYS if k in cfg},
+        **{k: cfg[k] for k in (*ESCAPE_KEYS, "detector", "detector_effect") if k in cfg},
         prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", *AUTO_FIELDS)
                              if k in pre}),
     )

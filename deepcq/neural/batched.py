@@ -32,6 +32,7 @@ from deepcq.params import Params
 from deepcq.results import Prelearned, TrialResult
 from deepcq.streams import seeded
 from deepcq.tabular import sparse
+from deepcq.tabular.learner import detector_inputs
 
 #: arrays with one row per trial, and with one row per network, that a batch shrinks when trials finish
 PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
@@ -139,10 +140,8 @@ class BatchedCQ:
         # acting values of Q_k (fixed without wU; refreshed where needed with it) and TD target tables
         self.q = np.zeros((B, n, S, 4), np.float32)
         self._fill_q(self.q)
-        # detector=return tests steps against the prelearned values (Q_k itself moves under wU)
-        self.det_q = self.q.copy() if params.detector == "return" else np.zeros((B, 0, S, 4), np.float32)
-        self.det_effect = params.detector_effect if params.detector == "return" else 0.0
-        self.det_mu = self.er if params.detector == "reward" else np.zeros_like(self.er)
+        # the detector's inputs, Q0 the prelearned networks at every state (self.q before any training)
+        self.det_q, self.det_mu, self.det_effect = detector_inputs(params, self.q, self.er)
         self.q_tgt_tab = self._q_at_all_states(self.q_tgt if self.wu else self.qn)
 
     # -- memory shared with the compiled loops ----------------------------------------------------

@@ -205,6 +205,12 @@ def partner_study(args: dict) -> str:
     return "\n".join(lines + _partner_evidence(compared, rules, n_tests // max(len(rules), 1)))
 
 
+def _by_verdict(compared: dict[str, dict]) -> dict[str, list[str]]:
+    """Labelled comparisons (:func:`_against_random`) grouped by verdict, each as ``label (ratio x)``."""
+    return {v: [f"{label} ({c['ratio']:.2f}x)" for label, c in compared.items() if c["verdict"] == v]
+            for v in ("fewer", "more", "same", "identical")}
+
+
 def _against_random(base: dict, s: dict, alpha: float) -> dict:
     """A rule's cell against ``random``'s: ratio of mean steps with its bootstrap interval, Welch's p
     (:func:`deepcq.studies.compare.statistics`), and the verdict at ``alpha``: fewer, more, same or identical."""
@@ -264,8 +270,7 @@ def _partner_evidence(compared: dict, rules: list[str], cells_per_rule: int) -> 
     balance = {}
     for r in rules:
         mine = {k: c for k, c in compared.items() if k[2] == r}
-        by = {v: [f"{m} {g} ({c['ratio']:.2f}x)" for (m, g, _), c in mine.items() if c["verdict"] == v]
-              for v in ("fewer", "more", "same", "identical")}
+        by = _by_verdict({f"{m} {g}": c for (m, g, _), c in mine.items()})
         pairs = [c["pairs"] for c in mine.values() if np.isfinite(c["pairs"]) and c["pairs"] > 0]
         geo = float(np.exp(np.mean(np.log(pairs)))) if pairs else float("nan")
         balance[r] = len(by["fewer"]) - len(by["more"])
@@ -395,8 +400,7 @@ def stop_study(args: dict) -> str:
                          f"{_num(f['steps_mean'])} ± {_num(f['steps_std'])} | {_num(a['steps_mean'])} ± "
                          f"{_num(a['steps_std'])} | {c['ratio']:.2f} ({c['lo']:.2f}-{c['hi']:.2f}) | {p_txt} | "
                          f"{f['finished_share']:.3f} / {a['finished_share']:.3f} | {a['trials_done']} |")
-    by = {v: [f"{m} {g} ({c['ratio']:.2f}x)" for (m, g), c in compared.items() if c["verdict"] == v]
-          for v in ("fewer", "more", "same", "identical")}
+    by = _by_verdict({f"{m} {g}": c for (m, g), c in compared.items()})
     early = [g for g, s in saved_by.items() if s > 0]
     lines += ["", "**Evidence** (counted from the table, at the bold level).", "",
               f"- `auto` stopped early on {len(early)} of {len(games)} games ("
@@ -490,8 +494,7 @@ def escape_study(args: dict) -> str:
                          f"{_num(a['steps_std'])} | {_num(b['steps_mean'])} ± {_num(b['steps_std'])} | "
                          f"{c['ratio']:.2f} ({c['lo']:.2f}-{c['hi']:.2f}) | {p_txt} | {at} | {run} / {kept} | "
                          f"{_num(probe_steps)} | {a['pairs'].mean():.1f} / {b['pairs'].mean():.1f} |")
-    by = {v: [f"{g} ({c['ratio']:.2f}x)" for g, c in verdicts.items() if c["verdict"] == v]
-          for v in ("fewer", "more", "same", "identical")}
+    by = _by_verdict(verdicts)
     lines += ["", "**Evidence** (counted from the table, at the bold level).", "",
               f"- Fewer steps with the probe on {len(by['fewer'])} of {n_tests} games"
               + (f" ({'; '.join(by['fewer'])})" if by["fewer"] else "")
@@ -655,8 +658,7 @@ def _detector_evidence(verdicts: dict, stats: dict, far: dict, methods) -> list[
     lines = ["**Evidence** (counted from the tables, at the bold level).", ""]
     for c in COLLISIONS:
         mine = {k: v for k, v in verdicts.items() if k[0] == c}
-        by = {v: [f"{g} ({x['ratio']:.2f}x)" for (_, g, _), x in mine.items() if x["verdict"] == v]
-              for v in ("fewer", "more", "same", "identical")}
+        by = _by_verdict({g: x for (_, g, _), x in mine.items()})
         pairs = {d: sum(stats[(m, g, _detector_label(d, c))]["pairs"].mean() for (_, g, m) in mine)
                  for d in DETECTORS_STUDIED}
         falses = {d: [sum(x) for x in zip(*(far[(m, g, _detector_label(d, c))] for (_, g, m) in mine))]

@@ -22,7 +22,7 @@ from deepcq.envs.generated import generated_game
 from deepcq.envs.solve import MAX_JOINT_STATES, lower_bound_steps, min_joint_steps
 from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn
-from deepcq.studies.scaling import parse_row
+from deepcq.studies.scaling import parse_row, record_label
 from deepcq.tabular.learner import prelearn
 
 LEARNING_COMMAND = "python -m deepcq.bench learning --json docs/figures/learning.json"
@@ -99,7 +99,7 @@ def learning(opts) -> list[dict]:
 
 
 def _learn_row(r: dict) -> str:
-    name = r["method"] + ("" if r.get("backend", "tabular") == "tabular" else f" ({r['backend']})")
+    name = record_label(r)
     return (f"| {r['size']} | {r['n_agents']} | {r['cells']} | {name} | {r['steps_mean']:.1f} ± {r['steps_std']:.1f} | "
             f"{r['finished_share']:.2f} | {r['optimum']} ({r['optimum_kind']}) | {r['ratio_to_optimum']:.2f} | "
             f"{r['augmented_pairs_all_agents']:.0f} | {r['learn_s'] + r['prelearn_s']:.1f} |")

@@ -77,6 +77,12 @@ def row_name(row: tuple[str, str]) -> str:
     return method if backend == "tabular" else f"{method}-{backend}"
 
 
+def record_label(r: dict) -> str:
+    """A record's method as the tables print it: ``gpcq``, or ``gpcq (mlp)`` on another backend."""
+    backend = r.get("backend", "tabular")
+    return r["method"] + ("" if backend == "tabular" else f" ({backend})")
+
+
 def exact_prelearned(game: Game) -> Prelearned:
     """The tables prelearning converges to on a maze: shortest-path ``Q_k``, deterministic ``ER_k``."""
     if game.kind != "maze" or not np.allclose(game.rewards, [DEFAULT_REWARDS[k] for k in ("move", "wall", "collision", "goal")]):
@@ -312,7 +318,7 @@ def _si(x) -> str:
 
 
 def _row(r: dict) -> str:
-    name = r["method"] + ("" if r["backend"] == "tabular" else f" ({r['backend']})")
+    name = record_label(r)
     mem = r["table_bytes"] if r["status"] == "ok" else r["need_bytes"]
     return (f"| {r['size']} | {r['n_agents']} | {r['cells'] if r['cells'] is not None else '-'} | {name} | {r['status']} | "
             f"{_si(r['agent_steps_per_s'])} | {_si(mem)}{'' if r['status'] == 'ok' else ' needed' if mem else ''} | "

@@ -426,11 +426,12 @@ def detector_value(k, a, r, terminal, s, s_new, det):
     values predict for the step, ``Q0_k(s_k, a)``: 0 in the single-agent game, whatever the rewards.
     ``det`` is ``(mu table, Q0_k, least effect, gamma)``: the mu table is ``ER_k`` for the reward detector
     and zeros for the return detector (the partner rule ``significant`` ranks windows against it too)."""
-    er, det_q, _, gamma = det
+    mu_table, det_q, _, gamma = det
+    mu = mu_table[k, s[k], a]
     if det_q.shape[0] == 0:
-        return r, er[k, s[k], a]
+        return r, mu
     nxt = 0.0 if terminal else row_max(det_q[k, s_new[k]])
-    return r + gamma * nxt - det_q[k, s[k], a], 0.0
+    return r + gamma * nxt - det_q[k, s[k], a], mu
 
 
 @njit(cache=True, inline="always")

@@ -83,6 +83,16 @@ def _prelearn_episodes(single: Game, params: Prelearn, episodes: int, q, buf, co
                      episodes, params.epsilon, params.alpha, params.gamma, q, buf, count, steps_out)
 
 
+def detector_inputs(params: Params, q0: np.ndarray, er: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """What the compiled loops' detector takes (docs/behaviour.md 5, "Detector"), for tables whose last
+    three axes are agent, state and action: the prelearned ``Q0_k`` (a copy, since wU moves ``Q_k``; empty
+    under the reward detector), the table the windows are tested against (``ER_k``, or zeros under the
+    return detector) and the least effect (0 for the reward detector: the thesis's test alone)."""
+    if params.detector == "reward":
+        return np.zeros(q0.shape[:-3] + (0,) + q0.shape[-2:], q0.dtype), er, 0.0
+    return q0.copy(), np.zeros_like(er), params.detector_effect
+
+
 def _outputs(episodes: int, n: int):
     return (np.zeros(episodes, np.int64), np.zeros(episodes, np.bool_), np.zeros(episodes, np.int64),
             np.zeros((episodes, n)), np.zeros((episodes, n), np.int64))
@@ -166,8 +176,7 @@ class CQLearner:
         self.game, self.method, self.params = game, method, params
         self.state = CQState(game, pre, params.window)
         self.prelearned_q = pre.q  # escape=probe starts its probes from these
-        # detector=return tests steps against the prelearned values (Q_k itself moves under wU)
-        self.det_q = pre.q.copy() if params.detector == "return" else np.zeros((0,) + pre.q.shape[1:])
+        self.det_q, self.det_mu, self.det_effect = detector_inputs(params, pre.q, self.state.er)
         self.t_crit = t_threshold(params.window, params.p_th)
         self.seed = seed
         self._seeded = False
@@ -213,8 +222,7 @@ class CQLearner:
                     game.random_placement, game.rewards, game.max_steps,
                     method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
                     params.epsilon, params.alpha, params.gamma, self.t_crit, end, params.partner_code,
-                    self.det_q, st.er if params.detector == "reward" else np.zeros_like(st.er),
-                    params.detector_effect if params.detector == "return" else 0.0,
+                    self.det_q, self.det_mu, self.det_effect,
                     st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
                     st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
                     st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,

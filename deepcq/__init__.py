@@ -10,3 +10,7 @@ from deepcq import resolvers as _resolvers
 os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
 
 _resolvers.register()
+
+from deepcq import schema as _schema  # noqa: E402 - after the environment above: it imports the settings
+
+_schema.register()

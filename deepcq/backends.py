@@ -4,8 +4,10 @@ The runner (:mod:`deepcq.run`) and the learning study (:mod:`deepcq.studies.scal
 as its :class:`Backend`: how it reads and checks its settings, what its CQ-family trials start from
 on top of the tabular prelearned tables every backend shares (:mod:`deepcq.prelearning`), how it
 produces trials (one at a time, or trained together) and how it writes their tables.  A new backend
-is one more entry in :data:`BACKENDS`.  A backend with a heavy dependency imports it in its
-functions (the mlp backend's torch), so that importing this registry, and the runner, stays light.
+is one more entry in :data:`BACKENDS`.  Each backend names the dataclass of its config group (``backend.*``),
+from which the run config's schema takes the group's keys, types and defaults (:mod:`deepcq.schema`).
+A backend imports its machinery in its functions (the tabular loops' numba kernels, the mlp backend's
+torch), so that importing this registry, and the schema, stays light.
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ from typing import Any, Callable, Iterator
 from deepcq import io as dio
 from deepcq.envs.game import Game
 from deepcq.methods import THESIS_METHODS, Method
-from deepcq.params import Params
+from deepcq.neural.config import MLPConfig
+from deepcq.params import DEFAULT_MEMORY_LIMIT, Params
 from deepcq.results import Prelearned, TrialResult
-from deepcq.tabular import learner as tabular
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +41,9 @@ class Backend:
     """A backend as the runner uses it; every field is a function of the backend's own."""
 
     name: str
+    #: the dataclass whose fields are the keys of the ``backend`` config group besides ``name`` (their
+    #: types and defaults; the schema's), or None when the group has no other key
+    group: type | None
     #: ``check(cfg) -> settings``: the backend's settings from a run config (its ``backend`` group and
     #: whatever else it reads); a one-line ValueError if one is bad
     check: Callable[[dict], Any]
@@ -72,14 +77,16 @@ def get_backend(name: str) -> Backend:
 class TabularSettings:
     """The tabular backend's one setting, the run config's top-level ``memory_limit``."""
 
-    memory_limit: int = tabular.DEFAULT_MEMORY_LIMIT  # bytes; JSQ/JSAQ refuse larger tables before allocating
+    memory_limit: int = DEFAULT_MEMORY_LIMIT  # bytes; JSQ/JSAQ refuse larger tables before allocating
 
 
 def _tabular_check(cfg: dict) -> TabularSettings:
-    return TabularSettings(int(cfg.get("memory_limit", tabular.DEFAULT_MEMORY_LIMIT)))
+    return TabularSettings(int(cfg.get("memory_limit", DEFAULT_MEMORY_LIMIT)))
 
 
 def _tabular_check_fits(game: Game, method: Method, settings: TabularSettings) -> None:
+    from deepcq.tabular import learner as tabular
+
     if method.name not in THESIS_METHODS:  # the deep family's networks have no tabular form
         raise ValueError(f"method {method.name} runs on backend mlp only (backend=mlp); backend tabular runs: "
                          f"{', '.join(THESIS_METHODS)}")
@@ -93,6 +100,8 @@ def _tabular_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned) 
 
 def _tabular_trials(game, method, params, settings: TabularSettings, seeds, starts, progress):
     """One trial at a time."""
+    from deepcq.tabular import learner as tabular
+
     for i, seed in seeds.items():
         pre = starts(seed) if starts is not None else None
         yield i, tabular.run_trial(game, method, params, seed, pre=pre, progress=progress,
@@ -107,8 +116,6 @@ def _tabular_write_trial(path: Path, records: dict, tables: dict) -> None:
 
 
 def _mlp_check(cfg: dict):
-    from deepcq.neural.config import MLPConfig
-
     return MLPConfig.from_dict(cfg["backend"])
 
 
@@ -152,7 +159,7 @@ def _mlp_write_trial(path: Path, records: dict, tables: dict) -> None:
 
 
 BACKENDS: dict[str, Backend] = {
-    "tabular": Backend("tabular", _tabular_check, _tabular_check_fits, _tabular_prelearn, _tabular_trials,
+    "tabular": Backend("tabular", None, _tabular_check, _tabular_check_fits, _tabular_prelearn, _tabular_trials,
                        _tabular_write_trial),
-    "mlp": Backend("mlp", _mlp_check, _mlp_check_fits, _mlp_prelearn, _mlp_trials, _mlp_write_trial),
+    "mlp": Backend("mlp", MLPConfig, _mlp_check, _mlp_check_fits, _mlp_prelearn, _mlp_trials, _mlp_write_trial),
 }

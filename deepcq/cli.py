@@ -34,6 +34,7 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
     from omegaconf.errors import OmegaConfBaseException
 
     from deepcq.run import check_config
+    from deepcq.schema import check_types
 
     config_dir = str(Path(config_dir).resolve())
     multirun = any(a in ("-m", "--multirun") for a in argv)
@@ -42,8 +43,9 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
     hydra_overrides = [a for a in passed if a.startswith("hydra.")]
     try:
         with initialize_config_dir(version_base="1.3", config_dir=config_dir):
-            configs = [compose(config_name="config", overrides=v) for v in _variants(overrides)]
-            for cfg in configs:
+            for variant in _variants(overrides):
+                cfg = compose(config_name="config", overrides=variant)
+                check_types(_override_values(cfg, variant), cfg.backend.name)
                 check_config(OmegaConf.to_container(cfg, resolve=True))
             if not multirun:
                 full = compose(config_name="config", overrides=overrides + hydra_overrides, return_hydra_config=True)
@@ -51,6 +53,25 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         print(f"error: {_one_line(exc, config_dir, overrides)}", file=sys.stderr)
         sys.exit(2)
+
+
+def _override_values(cfg, overrides: list[str]) -> dict:
+    """The values the command line gives, as Hydra parsed them (``2``, ``true``, ``abc``) before the
+    schema converted them, nested by key (group choices such as ``env=isr`` are not values)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    out: dict = {}
+    for ov in OverridesParser.create().parse_overrides(overrides):
+        key = ov.get_key_element().lstrip("+~")
+        value = ov.value()
+        if isinstance(OmegaConf.select(cfg, key, default=None), (int, float, bool, str, type(None))):
+            section = out
+            *parents, last = key.split(".")
+            for p in parents:
+                section = section.setdefault(p, {})
+            section[last] = value
+    return out
 
 
 def _check_run_dir(run_dir: Path) -> None:
@@ -66,14 +87,21 @@ def _check_run_dir(run_dir: Path) -> None:
 
 
 def _one_line(exc: Exception, config_dir: str, overrides: list[str]) -> str:
+    from omegaconf.errors import ValidationError
+
+    from deepcq.schema import SCHEMA_SUFFIX, one_line
+
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     msg = lines[0] if lines else type(exc).__name__
+    if isinstance(exc, ValidationError) or isinstance(exc.__cause__, ValidationError):
+        return one_line(exc)  # a value of the wrong type for the schema (seed=true, p_th=abc)
     if "Could not find" in msg:
         options = []
         for ln in lines[2:]:
             if ln.startswith("Config search path"):
                 break
-            options.append(ln)
+            if not ln.endswith(SCHEMA_SUFFIX):  # the group's schema, not an option to choose
+                options.append(ln)
         msg = msg.removeprefix("In 'config': ")
         return f"{msg}; allowed: {', '.join(options)}"
     if msg.startswith("Could not override"):

@@ -15,7 +15,7 @@ import importlib.util
 import os
 from pathlib import Path
 
-from deepcq.config_check import flatten
+from deepcq.schema import flatten
 from deepcq.rundir import LOGS
 
 #: logger name -> the package it needs (None: TorchRL alone)

@@ -1,4 +1,7 @@
-"""Learning parameters (docs/behaviour.md 4-5), validated once with one-line errors."""
+"""A run's settings, validated once with one-line errors: the learning parameters (docs/behaviour.md
+4-5; :class:`Params`, :class:`Prelearn`) and the run's own (:class:`RunSettings`).  These dataclasses
+define every top-level setting of a run config, its type and its default; the Hydra schema is derived
+from them (:mod:`deepcq.schema`)."""
 
 from __future__ import annotations
 
@@ -20,6 +23,10 @@ DETECTORS = ("reward", "return")
 PRELEARN_STOPS = ("fixed", "auto")
 #: fields of :class:`Prelearn` that only ``stop=auto`` reads (left out of the cache key under ``fixed``)
 AUTO_FIELDS = ("stop", "check_every", "stable_checks")
+#: what ``save_tables`` keeps of the learned tables in ``trials/*.npz``: every trial's, trial 0's, none
+SAVE_TABLES = ("all", "first", "none")
+#: bytes; JSQ/JSAQ refuse larger tables before allocating
+DEFAULT_MEMORY_LIMIT = 4 * 2**30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,15 +81,50 @@ class Params:
         return 10_000 if family == "cq" else 20_000
 
 
+@dataclasses.dataclass(frozen=True)
+class RunSettings:
+    """The run's own settings (top-level keys of the run config beside :class:`Params`'s)."""
+
+    seed: int = 0  # trial i uses seed + i
+    trials: int = 50
+    max_steps: int = 10_000  # episode cap; capped episodes count as unfinished
+    memory_limit: int = DEFAULT_MEMORY_LIMIT  # bytes; JSQ/JSAQ refuse larger tables before allocating
+    resume: bool = False  # continue a run in the same directory, keeping finished trials
+    progress: bool = True  # progress bar
+    save_tables: str = "all"  # learned tables in trials/*.npz: all trials, first (trial 0 only) or none
+    episodes_csv: bool = True  # write episodes.csv (per-episode records are in trials/*.npz either way)
+    cache_dir: str | None = None  # prelearned tables cache; None: .cache/prelearn under the launch directory
+
+    def __post_init__(self):
+        for name, lo in (("seed", 0), ("trials", 1), ("max_steps", 1), ("memory_limit", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+                raise ValueError(f"{name} must be {'a positive integer' if lo else 'an integer >= 0'}, got {value!r}")
+        for name in ("resume", "progress", "episodes_csv"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.save_tables not in SAVE_TABLES:
+            raise ValueError(f"save_tables must be one of {', '.join(SAVE_TABLES)}, got {self.save_tables!r}")
+        if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir):
+            raise ValueError(f"cache_dir must be a directory path or null, got {self.cache_dir!r}")
+
+    @classmethod
+    def of(cls, cfg: dict) -> "RunSettings":
+        """The run settings a run config gives (the others at their defaults)."""
+        return cls(**{f.name: cfg[f.name] for f in dataclasses.fields(cls) if f.name in cfg})
+
+
 def check_params(p, prefix: str = "") -> None:
     """Raise ``ValueError`` naming the first bad value and what is allowed."""
     for name in ("epsilon", "alpha", "gamma"):
         value = getattr(p, name)
         if not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
             raise ValueError(f"{prefix}{name} must be in [0, 1], got {value!r}")
-    episodes = p.episodes
-    if episodes is not None and (not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1):
-        raise ValueError(f"{prefix}episodes must be a positive integer, got {episodes!r}")
+    episodes, optional = p.episodes, isinstance(p, Params)  # None: the method's thesis budget
+    if (episodes is not None or not optional) and (not isinstance(episodes, int) or isinstance(episodes, bool)
+                                                    or episodes < 1):
+        raise ValueError(f"{prefix}episodes must be a positive integer{' or null' if optional else ''}, "
+                         f"got {episodes!r}")
     if hasattr(p, "window") and (not isinstance(p.window, int) or p.window < 2):
         raise ValueError(f"window must be an integer >= 2, got {p.window!r}")
     if hasattr(p, "p_th") and not 0.0 < p.p_th < 1.0:

@@ -81,7 +81,7 @@ def records(run: Path, metric: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def flat_config(run: Path) -> dict:
-    from deepcq.config_check import flatten
+    from deepcq.schema import flatten
 
     cfg = yaml.safe_load((run / "config.yaml").read_text()) or {}
     return flatten({k: v for k, v in cfg.items() if k not in IGNORED})

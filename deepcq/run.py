@@ -26,12 +26,13 @@ import numpy as np
 from deepcq import io as dio
 from deepcq import prelearning, rundir
 from deepcq.backends import Backend, Starts, get_backend
-from deepcq.config_check import check_values, flatten
 from deepcq.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
-from deepcq.params import AUTO_FIELDS, ESCAPE_KEYS, Params, Prelearn
+from deepcq.params import AUTO_FIELDS, ESCAPE_KEYS, Params, Prelearn, RunSettings
 from deepcq.results import DAMAGED, RECORD_FIELDS, TrialResult
+from deepcq.schema import check as check_schema
+from deepcq.schema import flatten
 
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
 NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
@@ -110,9 +111,11 @@ def make_params(cfg: dict) -> Params:
 
 
 def check_config(cfg: dict) -> tuple[Game, Method, Params]:
-    """Build and validate everything a run needs; raises ConfigError with one line."""
+    """Build and validate everything a run needs; raises ConfigError with one line.  The schema checks
+    the types (:mod:`deepcq.schema`), the settings' dataclasses the ranges, the game its layout."""
     try:
-        check_values(cfg)
+        check_schema(cfg)
+        RunSettings.of(cfg)
         check_logger(cfg.get("logger"))
         if cfg.get("cache_dir") and (problem := rundir.creatable(Path(cfg["cache_dir"]))):
             raise ValueError(f"cache_dir {cfg['cache_dir']!r} cannot be created: {problem}")

@@ -79,6 +79,9 @@ def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
     ("backend=mlp backend.features=pixels", "backend.features must be one of onehot, coords, got 'pixels'"),
     ("backend=mlp backend.batch_trials=0", "backend.batch_trials must be a positive integer or null"),
     ("backend=mlp backend.batch_trials=-2", "backend.batch_trials must be a positive integer or null"),
+    ("seed=true", "seed must be an integer, got True"),  # the schema's types (deepcq/schema.py)
+    ("backend=mlp backend.lr=fast", "backend.lr must be a number, got 'fast'"),
+    ("backend=tabular backend.lr=0.1", "unknown config key 'backend.lr'; allowed keys of backend: name"),
 ])
 def test_bad_values_fail_with_one_line(tmp_path, override, expected):
     proc = train(tmp_path, "experiment=quick", *override.split(), check=False)
@@ -131,7 +134,7 @@ def test_batched_mlp_interrupt_and_resume_give_the_uninterrupted_records(tmp_pat
 def test_interrupt_keeps_finished_trials_and_resume_continues(tmp_path, monkeypatch):
     cfg = config("method=gpcq", "env=tunnel_to_goal", "experiment=quick", "trials=3", "episodes=40",
                  "prelearn.episodes=200", f"cache_dir={tmp_path / 'c'}", "progress=false")
-    full = runmod.run(cfg, tmp_path / "full", log=lambda *_: None)
+    runmod.run(cfg, tmp_path / "full", log=lambda *_: None)
     calls = []
     real = tabular.run_trial
 

@@ -255,16 +255,16 @@ def test_bad_deep_settings_fail_in_one_line_from_the_cli(tmp_path, override, exp
 
 @pytest.mark.parametrize("deep, expected", [
     ({"envs": 0}, "backend.deep.envs must be a positive integer, got 0"),
-    ({"envs": True}, "backend.deep.envs must be a positive integer, got True"),
+    ({"envs": True}, "backend.deep.envs must be an integer, got True"),  # the schema's type
     ({"frames": -5}, "backend.deep.frames must be a positive integer, cq or null, got -5"),
     ({"frames": "gpcq"}, "backend.deep.frames must be a positive integer, cq or null, got 'gpcq'"),
-    ({"mixer": "qtran"}, "unknown backend.deep option 'mixer'; allowed: activation,"),
+    ({"mixer": "qtran"}, "unknown config key 'backend.deep.mixer'; allowed keys of backend.deep: activation,"),
     ({"mixer_embed_dim": 0}, "backend.deep.mixer_embed_dim must be a positive integer, got 0"),
     ({"loss": "huber"}, "backend.deep.loss must be one of l2, smooth_l1, l1, got 'huber'"),
     ({"eps_init": 1.5}, "backend.deep.eps_init must be a number in [0, 1], got 1.5"),
     ({"hidden": []}, "backend.deep.hidden must be a non-empty list of positive integers, got []"),
     ({"batch_size": 64, "buffer_size": 32}, "backend.deep.buffer_size (32) must be >= backend.deep.batch_size (64)"),
-    ("fast", "backend.deep must be a mapping of deep-method settings, got 'fast'"),
+    ("fast", "backend.deep must be a mapping of its settings, got 'fast'"),
 ])
 def test_bad_deep_settings_are_config_errors(deep, expected):
     cfg = config("method=vdn", "backend=mlp", "experiment=quick")

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import dataclasses
 import pathlib
 
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.methods import get_method
@@ -273,7 +271,7 @@ def test_learns_tunnel_to_goal(tunnel):
 def test_config_rejects_bad_values():
     for bad in (dict(features="pixels"), dict(hidden=[]), dict(hidden=[64, 0]), dict(lr=0.0), dict(batch_size=0),
                 dict(train_every=1.5), dict(target_update="polyak"), dict(device="tpu"), dict(tau=2.0),
-                dict(warmup=-1), dict(zero_head="yes"), dict(buffer_size=8, batch_size=64), dict(colour="red"),
+                dict(warmup=-1), dict(zero_head="yes"), dict(buffer_size=8, batch_size=64),
                 dict(wu_prelearned_share=1.5), dict(prelearn_mode="exact"), dict(fit_steps=0), dict(fit_lr=0.0),
                 dict(batch_trials=0), dict(batch_trials=-2), dict(batch_trials=1.5), dict(wu_lr=0.0),
                 *([dict(device="cuda")] if not torch.cuda.is_available() else [])):
@@ -283,13 +281,9 @@ def test_config_rejects_bad_values():
     assert MLPConfig(hidden=[32]).hidden == (32,)
 
 
-def test_yaml_lists_every_field_with_its_default():
-    cfg = yaml.safe_load((pathlib.Path(__file__).parents[1] / "configs/backend/mlp.yaml").read_text())
-    assert cfg.pop("name") == "mlp"
-    defaults = {f.name: getattr(MLPConfig(), f.name) for f in dataclasses.fields(MLPConfig)}
-    assert set(cfg) == set(defaults)
-    built = MLPConfig(**cfg)
-    assert built == MLPConfig()
+def test_unknown_option_is_one_line():
+    with pytest.raises(ValueError, match="^unknown backend option 'colour'; allowed: activation, "):
+        MLPConfig.from_dict({"name": "mlp", "colour": "red"})
 
 
 def test_onehot_features_without_a_states_squared_matrix():

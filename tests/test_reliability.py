@@ -212,18 +212,21 @@ def test_8_sigint_while_starting_or_prelearning_gives_no_traceback(tmp_path):
 
 # 9, 10 -------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("override, expected", [
-    ("seed=true", "seed must be an integer >= 0, got True"),
-    ("max_steps=inf", "max_steps must be a positive integer, got inf"),
-    ("memory_limit=abc", "memory_limit must be a positive integer, got 'abc'"),
-    ("cache_dir=123", "cache_dir must be a directory path or null, got 123"),
-    ("p_th=abc", "p_th must be in (0, 1), got 'abc'"),
-    ("max_steps=abc", "max_steps must be a positive integer, got 'abc'"),
-    ("rewards.move=abc", "rewards.move must be a finite number, got 'abc'"),
+    ("seed=true", "seed must be an integer, got True"),
+    ("max_steps=inf", "max_steps must be an integer, got inf"),
+    ("memory_limit=abc", "memory_limit must be an integer, got 'abc'"),
+    ("cache_dir=123", "cache_dir must be a string or null, got 123"),
+    ("p_th=abc", "p_th must be a number, got 'abc'"),
+    ("max_steps=abc", "max_steps must be an integer, got 'abc'"),
+    ("rewards.move=abc", "rewards.move must be a number, got 'abc'"),
+    ("rewards.move=inf", "rewards.move must be a finite number, got inf"),
     ("resume=maybe", "resume must be true or false, got 'maybe'"),
     ("progress=2", "progress must be true or false, got 2"),
     ("prelearn.per_trial=1", "prelearn.per_trial must be true or false, got 1"),
     ("backend=mlp backend.lrr=1", "unknown config key 'backend.lrr'; allowed keys of backend: activation,"),
     ("rewards.foo=1", "unknown config key 'rewards.foo'; allowed keys of rewards: collision, goal, move, wall"),
+    ("epsilon=1.5", "epsilon must be in [0, 1], got 1.5"),
+    ("trials=0", "trials must be a positive integer, got 0"),
 ])
 def test_9_10_bad_values_name_the_key_and_write_nothing(tmp_path, override, expected):
     d = tmp_path / "run"

@@ -42,6 +42,8 @@ def reward_vector(rewards: dict | None) -> np.ndarray:
     for key, value in (rewards or {}).items():
         if key not in merged:
             raise ValueError(f"unknown reward {key!r}; allowed: {', '.join(DEFAULT_REWARDS)}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise ValueError(f"rewards.{key} must be a finite number, got {value!r}")
         merged[key] = float(value)
     return np.array([merged["move"], merged["wall"], merged["collision"], merged["goal"]], dtype=np.float64)
 

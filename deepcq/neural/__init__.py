@@ -1,171 +1,24 @@
 """The neural (``mlp``) backend: the nine methods with torchrl MLPs, replay and target networks, and
 the deep family (iql, vdn, qmix) from TorchRL's multi-agent parts.
 
-Public API, which :mod:`deepcq.backends` registers as the ``mlp`` backend: :class:`MLPConfig`,
-:func:`cached_prelearned_nets`, :func:`run_batch` and :func:`run_trial`.  See docs/neural.md.
+Public API: :class:`MLPConfig` (its settings, :mod:`deepcq.neural.config`) and, from
+:mod:`deepcq.neural.backend`, :func:`cached_prelearned_nets`, :func:`run_batch`, :func:`run_trial` and
+the rest of its ``__all__``.  Those are imported on first use, so that reading the settings (the run
+config's schema does, :mod:`deepcq.schema`) does not import torch.  See docs/neural.md.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import time
-from pathlib import Path
-
-import numpy as np
-import torch
-
-from deepcq import io as dio
-from deepcq.envs.game import Game
-from deepcq.methods import Method
 from deepcq.neural.config import MLPConfig
-from deepcq.params import Params
-from deepcq.prelearning import game_digest, warn_damaged_cache
-from deepcq.results import Prelearned, TrialResult
-from deepcq.tabular.learner import prelearn
 
-__all__ = ["MLPConfig", "PrelearnedNets", "run_trial", "run_batch", "build_cq", "build_batch", "prelearned_nets",
-           "cached_prelearned_nets"]
+_BACKEND = ("PrelearnedNets", "run_trial", "run_batch", "build_cq", "build_batch", "prelearned_nets",
+            "cached_prelearned_nets")
+__all__ = ["MLPConfig", *_BACKEND]
 
 
-@dataclasses.dataclass
-class PrelearnedNets:
-    """Prelearned ``Q_k`` of every agent (state dicts), the steps per prelearning episode and each
-    agent's prelearning replay (see :func:`deepcq.neural.learner.prelearn_nets`)."""
+def __getattr__(name: str):
+    if name in _BACKEND:
+        from deepcq.neural import backend
 
-    nets: list[dict]
-    steps: np.ndarray
-    replay: list[torch.Tensor]
-
-
-def prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
-                    pre: Prelearned | None = None) -> PrelearnedNets:
-    """Every agent's ``Q_k``: by DQN at the prelearning epsilon (docs/behaviour.md 4; ``prelearn_mode: dqn``,
-    compiled or with torch as ``prelearn_engine`` says) or regressed on the tabular prelearned table ``pre.q`` (``fit``; ``pre`` is prelearned with ``seed``
-    when not given), whose replay is then the maze's model transitions (:mod:`deepcq.neural.fit`)."""
-    from deepcq.neural import kernels
-    from deepcq.neural.learner import prelearn_nets, setup_torch
-    from deepcq.neural.nets import features
-
-    device = setup_torch(config, seed)
-    kernels.seed_rng(seed)
-    if config.prelearn_mode == "fit":
-        from deepcq.neural.fit import fit_q_nets, model_transitions
-
-        pre = prelearn(game, params.prelearn, seed) if pre is None else pre
-        nets, _ = fit_q_nets(game, pre.q, config, config.fit_steps, device)
-        return PrelearnedNets(nets, np.asarray(pre.steps), model_transitions(game, pre.er, pre.er_n))
-    episodes = params.prelearn.episodes if config.prelearn_episodes is None else config.prelearn_episodes
-    if params.prelearn.stop == "auto" and config.prelearn_episodes is None:
-        # DQN has no table to test, so it runs as long as the tabular prelearning of the seed took
-        # (its longest agent), capped by prelearn.episodes as that was
-        pre = prelearn(game, params.prelearn, seed) if pre is None else pre
-        episodes = int(pre.episodes_run.max())
-    if config.prelearn_engine == "compiled":
-        from deepcq.neural.compiled_dqn import prelearn_compiled
-
-        [(nets, steps, replay)] = prelearn_compiled(game, params.prelearn.gamma, params.prelearn.epsilon, config, [seed],
-                                                    episodes)
-        return PrelearnedNets(nets, steps, replay)
-    own, _ = features(game, config.features, device)
-    nets, steps, replay = prelearn_nets(game, params, config, device, own, episodes)
-    return PrelearnedNets([{k: v.detach().cpu().clone() for k, v in net.state_dict().items()} for net in nets],
-                          steps, replay)
-
-
-def cached_prelearned_nets(game: Game, params: Params, config: MLPConfig, seed: int,
-                           cache_dir: Path | None, pre: Prelearned | None = None) -> PrelearnedNets:
-    """:func:`prelearned_nets`, cached on disk (``.pt``, loaded with ``weights_only=True``) under a key of
-    the game, the prelearning parameters, the mlp settings prelearning uses and the seed; shared by the trials of a run
-    and by the methods on a game, as the tabular prelearning is."""
-    if cache_dir is None:
-        return prelearned_nets(game, params, config, seed, pre)
-    h = hashlib.sha256((game_digest(game, params.prelearn, seed) + repr(config.prelearning_fields())).encode())
-    path = Path(cache_dir) / f"{game.name}-mlp-{h.hexdigest()[:20]}.pt"
-    if path.exists():
-        try:
-            saved = torch.load(path, weights_only=True)
-            return PrelearnedNets(saved["nets"], saved["steps"].numpy(), saved["replay"])
-        except Exception as exc:  # noqa: BLE001 - a truncated or foreign file: any unpickling error
-            warn_damaged_cache(path, exc)
-    result = prelearned_nets(game, params, config, seed, pre)
-    dio.torch_save(path, {"nets": result.nets, "steps": torch.from_numpy(np.ascontiguousarray(result.steps)),
-                          "replay": result.replay})
-    return result
-
-
-def build_cq(game: Game, method: Method, params: Params, seed: int, config: MLPConfig, pre: Prelearned | None = None,
-             nets: PrelearnedNets | None = None):
-    """The CQ learner of one trial (a batch of one) and the prelearning steps per episode."""
-    learner, nets = build_batch(game, method, params, [seed], config, [pre] if pre is not None else None,
-                                [nets] if nets is not None else None)
-    return learner, nets[0].steps
-
-
-def build_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
-                pres: list[Prelearned] | None = None, nets: list[PrelearnedNets] | None = None):
-    """The batched CQ learner of the trials ``seeds`` (:class:`deepcq.neural.batched.BatchedCQ`).
-
-    ``pres`` / ``nets``: one per trial, or one shared by all; prelearned here with each trial's seed
-    when not given.  The multi-agent phase of a trial then depends only on its prelearned networks
-    and its seed (its own random stream)."""
-    from deepcq.neural.batched import BatchedCQ
-    from deepcq.neural.learner import setup_torch
-
-    if pres is None:
-        pres = [prelearn(game, params.prelearn, s) for s in seeds]  # the expected-reward tables (discrete)
-    if nets is None:
-        nets = [prelearned_nets(game, params, config, s, p)
-                for s, p in zip(seeds, pres if len(pres) == len(seeds) else pres * len(seeds))]
-    device = setup_torch(config, seeds[0])
-    return BatchedCQ(game, method, params, config, pres, nets, seeds, device), nets
-
-
-def run_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
-              pres: list[Prelearned] | None = None, nets: list[PrelearnedNets] | None = None,
-              episodes: int | None = None, progress=None):
-    """The trials ``seeds`` of a CQ-family method trained together; yields ``(i, TrialResult)`` as
-    trial ``seeds[i]`` finishes (see :meth:`BatchedCQ.train`)."""
-    episodes = params.budget(method.family) if episodes is None else episodes
-    learner, nets = build_batch(game, method, params, seeds, config, pres, nets)
-    for b, result in learner.train(episodes, progress=progress):
-        result.tables["prelearn_steps"] = torch.from_numpy(np.ascontiguousarray(nets[b if len(nets) > 1 else 0].steps))
-        yield b, result
-
-
-def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,
-              pre: Prelearned | None = None, episodes: int | None = None, progress=None,
-              nets: PrelearnedNets | None = None) -> TrialResult:
-    """One trial of any method with the mlp backend (docs/behaviour.md 4-5 with networks); CQ-family
-    methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`); the deep
-    family trains on the native TorchRL env (:func:`deepcq.neural.marl_trial.run_deep_trial`)."""
-    from deepcq.neural import kernels
-    from deepcq.neural.learner import DQN, setup_torch
-    from deepcq.neural.nets import features
-
-    config = MLPConfig() if config is None else config
-    episodes = params.budget(method.family) if episodes is None else episodes
-    t0 = time.perf_counter()
-    if method.prelearns:
-        [(_, result)] = list(run_batch(game, method, params, [seed], config, [pre] if pre is not None else None,
-                                       [nets] if nets is not None else None, episodes, progress))
-        result.wall_s = time.perf_counter() - t0
-        return result
-    if method.family == "deep":
-        from deepcq.neural.marl_trial import cq_frames, run_deep_trial
-
-        if config.deep.frames == "cq":
-            budget = cq_frames(game, params, seed)
-            config = dataclasses.replace(config, deep=dataclasses.replace(config.deep, frames=budget))
-        return run_deep_trial(game, method, seed, config, episodes, progress)
-    device = setup_torch(config, seed)
-    kernels.seed_rng(seed)
-    own, _ = features(game, config.features, device)
-    mode = {"independent": 0, "jsq": 1, "jsaq": 2}[method.family]
-    dqn = DQN(game, mode, config, params.gamma, params.epsilon, device, own)
-    out = dqn.run(episodes, progress=progress)
-    n = game.n_agents
-    tables = {"nets": [{k: v.detach().cpu().clone() for k, v in m.state_dict().items()} for m in dqn.nets]}
-    if not dqn.lazy:
-        tables["q"] = torch.from_numpy(dqn.q.copy())
-    return TrialResult(*out[:4], np.zeros((episodes, n), np.int64), tables=tables, wall_s=time.perf_counter() - t0)
+        return getattr(backend, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

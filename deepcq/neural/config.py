@@ -208,28 +208,17 @@ class MLPConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "MLPConfig":
-        """Build from a mapping (e.g. the ``backend`` config group without ``name``), rejecting unknown keys."""
-        return cls(**{k: v for k, v in dict(d).items() if k != "name"})
+        """Build from a mapping (e.g. the ``backend`` config group, whose ``name`` it skips), rejecting
+        unknown keys in one line."""
+        d = {k: v for k, v in dict(d).items() if k != "name"}
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - fields)
+        if unknown:
+            raise ValueError(f"unknown backend option {unknown[0]!r}; allowed: {', '.join(sorted(fields))}")
+        return cls(**d)
 
 
 def _cuda_available() -> bool:
     import torch
 
     return torch.cuda.is_available()
-
-
-_init = MLPConfig.__init__
-
-
-def _strict_init(self, *args, **kwargs):
-    fields = {f.name for f in dataclasses.fields(MLPConfig)}
-    unknown = sorted(set(kwargs) - fields)
-    if unknown:
-        raise ValueError(f"unknown backend option {unknown[0]!r}; allowed: {', '.join(sorted(fields))}")
-    try:
-        _init(self, *args, **kwargs)
-    except TypeError as e:  # too many positional arguments
-        raise ValueError(f"bad MLPConfig arguments: {e}") from None
-
-
-MLPConfig.__init__ = _strict_init

@@ -44,9 +44,9 @@ from deepcq.envs.game import DEFAULT_REWARDS, Game
 from deepcq.envs.generated import generated_game
 from deepcq.envs.solve import distances_from
 from deepcq.methods import get_method
-from deepcq.params import Params, Prelearn
+from deepcq.params import DEFAULT_MEMORY_LIMIT, Params, Prelearn
 from deepcq.results import Prelearned
-from deepcq.tabular.learner import DEFAULT_MEMORY_LIMIT, CQLearner, prelearn, run_baseline, run_cq, table_bytes
+from deepcq.tabular.learner import CQLearner, prelearn, run_baseline, run_cq, table_bytes
 
 SIZES = (8, 16, 32, 64, 128)
 AGENTS = (2, 4, 8)

@@ -14,11 +14,9 @@ import numpy as np
 from deepcq.detector import t_threshold
 from deepcq.envs.game import Game
 from deepcq.methods import Method
-from deepcq.params import Params, Prelearn
+from deepcq.params import DEFAULT_MEMORY_LIMIT, Params, Prelearn
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular import convergence, kernels, sparse
-
-DEFAULT_MEMORY_LIMIT = 4 * 2**30
 
 
 #: prelearning episodes per compiled call under ``stop=fixed`` (Ctrl-C is seen between calls)

@@ -131,16 +131,23 @@ def _mlp_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned):
 
 
 def _mlp_trials(game, method, params, settings, seeds, starts, progress):
-    """The CQ family in batches of ``batch_trials`` trials trained together (all of them when not set);
-    the baselines and the deep family (iql, vdn, qmix) one at a time."""
+    """The CQ family and the deep family (iql, vdn, qmix) in batches of ``batch_trials`` trials trained
+    together (all of them when not set); the baselines one at a time."""
     from deepcq import neural
 
     trials = list(seeds)
+    size = settings.batch_trials or len(trials)
+    if method.family == "deep":
+        for begin in range(0, len(trials), size):
+            batch = trials[begin:begin + size]
+            for b, result in neural.run_deep_batch(game, method, params, [seeds[i] for i in batch], settings,
+                                                   progress=progress):
+                yield batch[b], result
+        return
     if not method.prelearns:
         for i in trials:
             yield i, neural.run_trial(game, method, params, seeds[i], settings, pre=None, progress=progress)
         return
-    size = settings.batch_trials or len(trials)
     for begin in range(0, len(trials), size):
         batch = trials[begin:begin + size]
         batch_seeds = [seeds[i] for i in batch]

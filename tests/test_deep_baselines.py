@@ -92,6 +92,46 @@ def test_a_frame_budget_spends_its_frames_and_keeps_the_last_episodes(tmp_path):
     assert not np.array_equal(first["returns"], last6["returns"])
 
 
+# -- trials trained together (backend.batch_trials) -----------------------------------------------
+
+
+@pytest.mark.parametrize("method", DEEP)
+def test_a_trial_does_not_depend_on_the_batch_it_is_trained_in(tmp_path, method):
+    """Seeds 3 and 4 trained together, and each alone, give the same records and networks: each trial
+    has its own networks, copies, replay, epsilon schedule and exploration stream, its own loss mean and
+    gradient clip (docs/deep_baselines_methods.md, "Trials together")."""
+    together = run(tmp_path, "both", f"method={method}", "seed=3", "backend.batch_trials=2")
+    alone = run(tmp_path, "alone", f"method={method}", "seed=3", "backend.batch_trials=1")
+    assert together["complete"] and alone["complete"]
+    assert (tmp_path / "both" / "episodes.csv").read_bytes() == (tmp_path / "alone" / "episodes.csv").read_bytes()
+    for i in (0, 1):
+        a = torch.load(tmp_path / "both" / "trials" / f"trial_00{i}.pt", weights_only=True)
+        b = torch.load(tmp_path / "alone" / "trials" / f"trial_00{i}.pt", weights_only=True)
+        assert a.keys() == b.keys() and all(torch.equal(x, b["q_net"][k]) for k, x in a["q_net"].items())
+    r0, r1 = (runmod.load_records(tmp_path / "both", i) for i in (0, 1))
+    assert not np.array_equal(r0["returns"], r1["returns"])  # two trials, not one twice
+
+
+def test_trials_of_a_batch_keep_their_own_frame_budgets(tmp_path):
+    """With ``frames: cq`` each trial's budget is tabular GPCQ's frames with its seed; a trial of a
+    batch stops at its own (its records and frames are those of then)."""
+    from deepcq.envs.game import maze_game
+    from deepcq.neural import MLPConfig, run_deep_batch
+    from deepcq.neural.config import DeepConfig
+    from deepcq.neural.marl_trial import cq_frames
+    from deepcq.params import Params, Prelearn
+
+    game = maze_game("tunnel_to_goal", max_steps=60)
+    params = Params(episodes=20, prelearn=Prelearn(episodes=30))
+    deep = DeepConfig(envs=4, hidden=(16,), batch_size=16, updates_per_batch=1, mixer_embed_dim=4, frames="cq")
+    budgets = [cq_frames(game, params, s) for s in (0, 1)]
+    assert budgets[0] != budgets[1]
+    got = dict(run_deep_batch(game, get_method("vdn"), params, [0, 1], MLPConfig(deep=deep), episodes=3))
+    for s in (0, 1):
+        spent = int(got[s].tables["frames"])
+        assert budgets[s] <= spent < budgets[s] + 16 and len(got[s].steps) == 3
+
+
 def test_episodes_are_recorded_over_the_copies_in_the_order_they_finish():
     from deepcq.neural.marl_trial import EpisodeLog
 

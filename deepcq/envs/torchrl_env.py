@@ -149,7 +149,7 @@ class GridTorchEnv(EnvBase):
     """
 
     def __init__(self, game: Game, batch_size: int, max_steps: int | None = None, device="cpu",
-                 seed: int | None = None):
+                 seed: int | list[int] | None = None):
         B = _positive_int("batch_size", batch_size, "a positive integer (the number of game copies)")
         max_steps = game.max_steps if max_steps is None else _positive_int("max_steps", max_steps, "a positive integer")
         super().__init__(device=device, batch_size=torch.Size([B]))
@@ -197,10 +197,16 @@ class GridTorchEnv(EnvBase):
              **{k: Categorical(shape=(B, 1), **flag) for k in ("done", "terminated", "truncated")}},
             shape=(B,), device=self.device)
 
-    def _set_seed(self, seed: int | None) -> None:
+    def _set_seed(self, seed: int | list[int] | None) -> None:
         """One numpy generator per sub-environment, spawned from ``seed``: sub-environment ``b`` places
-        its agents as ``GridParallelEnv.start(np.random.default_rng(SeedSequence(seed).spawn(B)[b]))``."""
-        self._rngs = [np.random.default_rng(c) for c in np.random.SeedSequence(seed).spawn(self.batch_size[0])]
+        its agents as ``GridParallelEnv.start(np.random.default_rng(SeedSequence(seed).spawn(B)[b]))``.
+        A list of ``G`` seeds (the trials of a batch) splits the ``B`` copies into ``G`` equal blocks,
+        block ``g`` spawned from ``seeds[g]`` as an env of ``B / G`` copies with that seed would be."""
+        seeds = seed if isinstance(seed, (list, tuple)) else [seed]
+        B, G = self.batch_size[0], len(seeds)
+        if B % G:
+            raise ValueError(f"batch_size {B} is not a multiple of the {G} seeds given")
+        self._rngs = [np.random.default_rng(c) for s in seeds for c in np.random.SeedSequence(s).spawn(B // G)]
 
     def _outputs(self, stepping: bool) -> dict:
         """Fresh arrays for one step's (or reset's) entries, shaped as the specs."""

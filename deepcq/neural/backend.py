@@ -21,7 +21,7 @@ from deepcq.prelearning import game_digest, warn_damaged_cache
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular.learner import prelearn
 
-__all__ = ["PrelearnedNets", "run_trial", "run_batch", "build_cq", "build_batch", "prelearned_nets",
+__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_deep_batch", "build_cq", "build_batch", "prelearned_nets",
            "cached_prelearned_nets"]
 
 
@@ -130,6 +130,19 @@ def run_batch(game: Game, method: Method, params: Params, seeds: list[int], conf
         yield b, result
 
 
+def run_deep_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
+                   episodes: int | None = None, progress=None):
+    """The trials ``seeds`` of a deep method (iql, vdn, qmix) trained together; yields ``(i, TrialResult)``
+    as trial ``seeds[i]`` meets its budget (:func:`deepcq.neural.marl_trial.run_deep_batch`).  With
+    ``backend.deep.frames: cq`` each trial's budget is the frames tabular GPCQ spends with its seed."""
+    from deepcq.neural.marl_trial import cq_frames, run_deep_batch as run
+
+    episodes = params.budget(method.family) if episodes is None else episodes
+    frames = config.deep.frames
+    budgets = [cq_frames(game, params, s) for s in seeds] if frames == "cq" else [frames] * len(seeds)
+    yield from run(game, method, seeds, config, episodes, budgets, progress)
+
+
 def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,
               pre: Prelearned | None = None, episodes: int | None = None, progress=None,
               nets: PrelearnedNets | None = None) -> TrialResult:
@@ -149,12 +162,8 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
         result.wall_s = time.perf_counter() - t0
         return result
     if method.family == "deep":
-        from deepcq.neural.marl_trial import cq_frames, run_deep_trial
-
-        if config.deep.frames == "cq":
-            budget = cq_frames(game, params, seed)
-            config = dataclasses.replace(config, deep=dataclasses.replace(config.deep, frames=budget))
-        return run_deep_trial(game, method, seed, config, episodes, progress)
+        [(_, result)] = run_deep_batch(game, method, params, [seed], config, episodes, progress)
+        return result
     device = setup_torch(config, seed)
     kernels.seed_rng(seed)
     own, _ = features(game, config.features, device)

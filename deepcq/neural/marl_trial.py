@@ -84,55 +84,78 @@ def cq_frames(game: Game, params, seed: int) -> int:
     return int(pre.steps.sum()) + int(run_cq(game, get_method("gpcq"), params, pre, seed).steps.sum())
 
 
-def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, episodes: int,
-                   progress=None) -> TrialResult:
-    """One trial of ``method`` (family ``deep``) on ``game`` with the settings ``config.deep``.
+def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConfig, episodes: int,
+                   budgets: list[int | None] | None = None, progress=None):
+    """The trials ``seeds`` of ``method`` (family ``deep``) on ``game``, trained together with the settings
+    ``config.deep``; yields ``(i, TrialResult)`` as trial ``seeds[i]`` meets its budget.
 
-    Deterministic for a seed on the CPU: torch's generator (network initialisation, epsilon-greedy,
-    replay sampling) is seeded with it, and the env's copies are seeded from it."""
+    Each trial has its own networks (initialised from its seed), its own ``envs`` copies of the game
+    (seeded from its seed), its own replay (sampled with a generator seeded from it) and its own frame
+    budget (``budgets[i]``, or ``config.deep.frames``), epsilon schedule and exploration stream
+    (:class:`deepcq.neural.marl.PerTrialGreedy`).  The copies of every trial are one env and one
+    collector, and one loss trains all the networks (:mod:`deepcq.neural.seed_stack`).  A trial that has
+    met its budget goes on learning with the others until the last one has (its results are those of
+    when it met it)."""
     from deepcq.neural.learner import setup_torch
 
-    deep = config.deep
+    deep, S, E = config.deep, len(seeds), config.deep.envs
+    budgets = list(budgets) if budgets is not None else [deep.frames] * S
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
     # small networks: one thread is faster than several contending ones (docs/deep_baselines_methods.md)
     torch.set_num_threads(config.num_threads or 1)
     try:
-        device = setup_torch(config, seed)
-        env = GridTorchEnv(game, batch_size=deep.envs, device=device, seed=seed)
-        by_frames = deep.frames is not None
-        # epsilon anneals in frames, or (budget by episodes, no anneal length given) in finished episodes
-        anneal = deep.anneal or max(1, (deep.frames if by_frames else episodes) // 3)
+        device = setup_torch(config, seeds[0])
+        env = GridTorchEnv(game, batch_size=S * E, device=device, seed=seeds)
+        by_frames = budgets[0] is not None
+        # epsilon anneals in frames, or (budget by episodes, no anneal length given) in the episodes the
+        # trial finishes; over the first third of the trial's budget
+        anneal = [deep.anneal or max(1, (b if by_frames else episodes) // 3) for b in budgets]
         in_frames = by_frames or deep.anneal is not None
         parts = build(method.name, game.n_agents, game.n_states, env.full_action_spec[A, "action"], deep, anneal,
-                      device)
-        collector = Collector(env, parts.explore, frames_per_batch=deep.envs * deep.steps_per_batch, total_frames=-1,
+                      device, seeds=seeds)
+        collector = Collector(env, parts.explore, frames_per_batch=S * E * deep.steps_per_batch, total_frames=-1,
                               auto_register_policy_transforms=False)
-        replay = ReplayBuffer(storage=LazyTensorStorage(deep.buffer_size, device=device), sampler=RandomSampler(),
-                              batch_size=deep.batch_size)
-        log = EpisodeLog(deep.envs, game.n_agents)
-        frames = updates = reported = 0
+        replays = [ReplayBuffer(storage=LazyTensorStorage(deep.buffer_size, device=device), sampler=RandomSampler(),
+                                batch_size=deep.batch_size, generator=torch.Generator().manual_seed(seed))
+                   for seed in seeds]
+        logs = [EpisodeLog(E, game.n_agents) for _ in seeds]
+        frames = updates = 0
+        reported = [0] * S
+        done: set[int] = set()
         with flushing_subnormals():
             try:
                 for batch in collector:
-                    frames += batch.numel()
-                    finished = log.add(batch)
-                    replay.extend(batch.reshape(-1).select(*REPLAY_KEYS))
-                    if len(replay) >= deep.batch_size:
+                    frames += batch.numel() // S  # each trial's
+                    finished = [logs[s].add(batch[s * E:(s + 1) * E]) for s in range(S)]
+                    for s in range(S):
+                        replays[s].extend(batch[s * E:(s + 1) * E].reshape(-1).select(*REPLAY_KEYS))
+                    if len(replays[0]) >= deep.batch_size:
                         for _ in range(deep.updates_per_batch):
-                            parts.train_step(replay.sample(), deep.grad_clip)
+                            parts.train_step(torch.cat([r.sample() for r in replays]), deep.grad_clip)
                             updates += 1
-                    parts.greedy.step(batch.numel() if in_frames else finished)
-                    if progress is not None and min(len(log.records), episodes) > reported:
-                        progress(min(len(log.records), episodes) - reported)
-                        reported = min(len(log.records), episodes)
-                    if len(log.records) >= episodes and (not by_frames or frames >= deep.frames):
+                    parts.greedy.step([batch.numel() // S] * S if in_frames else finished)
+                    for s in range(S):
+                        got = min(len(logs[s].records), episodes)
+                        if progress is not None and got > reported[s]:
+                            progress(got - reported[s])
+                        reported[s] = got
+                        if s not in done and got >= episodes and (not by_frames or frames >= budgets[s]):
+                            done.add(s)
+                            records = logs[s].records[-episodes:] if by_frames else logs[s].records[:episodes]
+                            tables = {**parts.tables(s), "frames": torch.tensor(frames),
+                                      "updates": torch.tensor(updates)}
+                            yield s, trial_result(records, game.n_agents, tables, time.perf_counter() - t0)
+                    if len(done) == S:
                         break
             finally:
                 collector.shutdown()
-        records = log.records[-episodes:] if by_frames else log.records[:episodes]
-        tables = {**parts.tables(), "frames": torch.tensor(frames), "updates": torch.tensor(updates),
-                  "epsilon": parts.greedy.eps.detach().cpu().clone()}
-        return trial_result(records, game.n_agents, tables, time.perf_counter() - t0)
     finally:
         torch.set_num_threads(threads)
+
+
+def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, episodes: int,
+                   progress=None) -> TrialResult:
+    """One trial of ``method`` (family ``deep``): a batch of one (:func:`run_deep_batch`)."""
+    [(_, result)] = run_deep_batch(game, method, [seed], config, episodes, progress=progress)
+    return result

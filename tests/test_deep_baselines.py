@@ -110,6 +110,15 @@ def test_a_trial_does_not_depend_on_the_batch_it_is_trained_in(tmp_path, method)
         assert a.keys() == b.keys() and all(torch.equal(x, b["q_net"][k]) for k, x in a["q_net"].items())
     r0, r1 = (runmod.load_records(tmp_path / "both", i) for i in (0, 1))
     assert not np.array_equal(r0["returns"], r1["returns"])  # two trials, not one twice
+    # a batched trial's checkpoint is one network's state dict (TorchRL's MultiAgentMLP)
+    from torchrl.modules import MultiAgentMLP
+
+    from deepcq.envs.game import maze_game
+
+    game = maze_game("tunnel_to_goal")
+    net = MultiAgentMLP(game.n_states + game.n_agents, 4, game.n_agents, centralized=False, share_params=True,
+                        num_cells=[16], activation_class=torch.nn.Tanh)
+    net.load_state_dict(a["q_net"])
 
 
 def test_trials_of_a_batch_keep_their_own_frame_budgets(tmp_path):

@@ -264,9 +264,9 @@ RANDOM_STEPS = 411
 def test_iql_learns_tunnel_to_goal(tmp_path):
     """400 IQL episodes end far below a random policy's steps per episode.
 
-    Measured (2-core build machine, ~12 s): the last 100 episodes averaged 20.8 steps with seed 0 (the
-    optimum is 11), 41.5 and 86.5 with seeds 1 and 2; one network per agent here, since with the
-    shared default seed 2 averaged 181 (seeds 0 and 1: 29.5, 17.3)."""
+    Measured (2-core build machine, 11-15 s): the last 100 episodes averaged 24.0 steps with seed 0 (the
+    optimum is 11), 26.6 and 24.5 with seeds 1 and 2; one network per agent here (with the shared
+    default, seeds 0-2 trained together averaged 26.7, 85.3 and 46.9)."""
     runmod.run(config("method=iql", "backend=mlp", "env=tunnel_to_goal", "trials=1", "episodes=400",
                       "max_steps=500", "backend.deep.share_params=false", "backend.deep.frames=null", "progress=false",
                       f"cache_dir={tmp_path / 'c'}"), tmp_path / "iql", log=lambda *_: None)

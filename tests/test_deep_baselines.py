@@ -157,6 +157,8 @@ def test_episodes_are_recorded_over_the_copies_in_the_order_they_finish():
     # copy 1 after 1 step, then copies 0 and 1 on the third step (3 and 2 steps), in copy order
     assert [(r[0], r[2]) for r in log.records] == [(1, 0), (3, 1), (2, 0)]
     assert log.records[1][3] == [-3.0, -3.0]
+    # the frames spent (over both copies) when each finished: after step 1, then after step 3
+    assert log.frames == [2, 6, 6] and log.curve()["curve_steps"].tolist() == [1, 3, 2]
 
 
 # -- finished agents: neither in the mix nor in the target -----------------------------------------
@@ -346,3 +348,31 @@ def test_the_default_budget_is_the_frames_tabular_gpcq_spends(tmp_path):
     saved = torch.load(tmp_path / "fair" / "trials" / "trial_000.pt", weights_only=True)
     assert budget > 50 * 2  # the prelearning steps are in it
     assert budget <= int(saved["frames"]) < budget + 4 * 4 + 60 * 4  # one collection, or episodes still to finish
+
+
+# -- the study: python -m deepcq.deep_baselines ---------------------------------------------------
+
+
+def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp_path, capsys):
+    """A tiny grid: two trials of vdn on pursuit 1 at the fair budget (GPCQ's frames with 100
+    prelearning and 20 multi-agent episodes), beside a tabular GPCQ cell; rerun, nothing is redone."""
+    from deepcq.studies import deep_baselines as study
+    from deepcq.studies.reproduce import main as reproduce
+
+    small = ["prelearn.episodes=100", "episodes=20"]
+    assert reproduce(["methods=gpcq", "games=pursuit1", "trials=2", "jobs=1", f"out={tmp_path / 'tab'}", *small]) == 0
+    argv = ["methods=vdn", "games=pursuit1", "trials=2", "jobs=1", "episodes=5", f"out={tmp_path / 'out'}",
+            f"docs={tmp_path / 'docs'}", f"tabular_from={tmp_path / 'tab'}", *small[:1], "backend.deep.envs=4",
+            "backend.deep.hidden=[16]", "backend.deep.batch_size=16"]
+    assert study.main(argv) == 0
+    page = (tmp_path / "docs" / "deep_baselines.md").read_text()
+    row = next(line for line in page.splitlines() if line.startswith("| pursuit1 | 4 |"))
+    assert "gpcq" in row and "[2]" in row and row.count("not run") == 2  # iql and qmix were not asked for
+    assert "python -m deepcq.deep_baselines methods=vdn" in page
+    assert (tmp_path / "docs" / "figures" / "deep_pursuit1.png").stat().st_size > 0
+    saved = torch.load(tmp_path / "out" / "pursuit1" / "vdn-mlp-seed0" / "trials" / "trial_001.pt", weights_only=True)
+    assert len(saved["curve_steps"]) == len(saved["curve_frames"]) >= 5
+    capsys.readouterr()
+    assert study.main(argv) == 0 and "0 runs to do" in capsys.readouterr().out
+    assert study.main(["methods=gpcq"]) == 2
+    assert "unknown method 'gpcq'; allowed: iql, vdn, qmix" in capsys.readouterr().err

@@ -41,6 +41,8 @@ class EpisodeLog:
         self.collisions = torch.zeros(copies, dtype=torch.int64)
         self.returns = torch.zeros(copies, n_agents, dtype=torch.float64)
         self.records: list[tuple] = []  # (steps, truncated, collisions, returns[n])
+        self.frames: list[int] = []  # the trial's frames spent when each record's episode finished
+        self.spent = 0
 
     def add(self, batch) -> int:
         """Fold a collector batch ``[B, T]`` in, step by step; returns how many episodes finished in it."""
@@ -51,16 +53,24 @@ class EpisodeLog:
         done = nxt.get("done").squeeze(-1)
         truncated = nxt.get("truncated").squeeze(-1)
         for t in range(batch.shape[1]):
+            self.spent += batch.shape[0]
             self.steps += 1
             self.collisions += collided[:, t]
             self.returns += reward[:, t]
             for b in torch.nonzero(done[:, t]).flatten().tolist():
                 self.records.append((int(self.steps[b]), bool(truncated[b, t]), int(self.collisions[b]),
                                      self.returns[b].tolist()))
+                self.frames.append(self.spent)
                 self.steps[b] = 0
                 self.collisions[b] = 0
                 self.returns[b] = 0.0
         return len(self.records) - before
+
+    def curve(self) -> dict:
+        """Every finished episode's steps and the frames spent when it finished (the records keep only
+        the budget's last episodes): a learning curve against frames, for the trial's checkpoint."""
+        return {"curve_steps": torch.tensor([r[0] for r in self.records], dtype=torch.int32),
+                "curve_frames": torch.tensor(self.frames, dtype=torch.int64)}
 
 
 def trial_result(records: list[tuple], n_agents: int, tables: dict, wall_s: float) -> TrialResult:
@@ -144,7 +154,7 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
                             done.add(s)
                             records = logs[s].records[-episodes:] if by_frames else logs[s].records[:episodes]
                             tables = {**parts.tables(s), "frames": torch.tensor(frames),
-                                      "updates": torch.tensor(updates)}
+                                      "updates": torch.tensor(updates), **logs[s].curve()}
                             yield s, trial_result(records, game.n_agents, tables, time.perf_counter() - t0)
                     if len(done) == S:
                         break

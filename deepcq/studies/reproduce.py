@@ -154,7 +154,7 @@ def split_key_values(argv: list[str], opts: dict, also: str = "") -> list[str]:
     return extra
 
 
-def parse_grid_args(argv: list[str], defaults: dict) -> dict:
+def parse_grid_args(argv: list[str], defaults: dict, allowed_methods: tuple = GRID_METHODS) -> dict:
     """``key=value`` arguments of the grid commands (reproduce, compare): the keys of ``defaults``
     (``trials``, ``jobs``, ``pursuit_max_steps`` integers >= 1; ``games``, ``methods`` comma lists,
     checked), ``launcher`` (one of :data:`LAUNCHERS`) and its ``launcher.*`` options
@@ -186,8 +186,8 @@ def parse_grid_args(argv: list[str], defaults: dict) -> dict:
         if g not in GAMES:
             raise ValueError(f"unknown game {g!r}; allowed: {', '.join(GAMES)}")
     for m in methods:
-        if m not in GRID_METHODS:
-            raise ValueError(f"unknown method {m!r}; allowed: {', '.join(GRID_METHODS)}")
+        if m not in allowed_methods:
+            raise ValueError(f"unknown method {m!r}; allowed: {', '.join(allowed_methods)}")
     return {**opts, "trials": trials, "jobs": jobs, "games": games, "methods": methods, "extra": extra,
             "pursuit_max_steps": cap, "launcher_options": launcher_options}
 

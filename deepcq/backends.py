@@ -136,27 +136,24 @@ def _mlp_trials(game, method, params, settings, seeds, starts, progress):
     from deepcq import neural
 
     trials = list(seeds)
-    size = settings.batch_trials or len(trials)
-    if method.family == "deep":
-        for begin in range(0, len(trials), size):
-            batch = trials[begin:begin + size]
-            for b, result in neural.run_deep_batch(game, method, params, [seeds[i] for i in batch], settings,
-                                                   progress=progress):
-                yield batch[b], result
-        return
-    if not method.prelearns:
+    if not method.prelearns and method.family != "deep":
         for i in trials:
             yield i, neural.run_trial(game, method, params, seeds[i], settings, pre=None, progress=progress)
         return
+    size = settings.batch_trials or len(trials)
     for begin in range(0, len(trials), size):
         batch = trials[begin:begin + size]
         batch_seeds = [seeds[i] for i in batch]
-        if starts.shared is not None:
-            pres, nets = [starts.shared[0]], [starts.shared[1]]
+        if method.family == "deep":
+            results = neural.run_deep_batch(game, method, params, batch_seeds, settings, progress=progress)
         else:
-            pres, nets = zip(*(starts(s) for s in batch_seeds))
-            pres, nets = list(pres), list(nets)
-        for b, result in neural.run_batch(game, method, params, batch_seeds, settings, pres, nets, progress=progress):
+            if starts.shared is not None:
+                pres, nets = [starts.shared[0]], [starts.shared[1]]
+            else:
+                pres, nets = zip(*(starts(s) for s in batch_seeds))
+                pres, nets = list(pres), list(nets)
+            results = neural.run_batch(game, method, params, batch_seeds, settings, pres, nets, progress=progress)
+        for b, result in results:
             yield batch[b], result
 
 

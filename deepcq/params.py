@@ -81,6 +81,64 @@ class Params:
         return 10_000 if family == "cq" else 20_000
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+class Checks:
+    """One-line checks of a settings dataclass's fields (``RunSettings``, ``MLPConfig``, ``DeepConfig``): each failure is
+    ``{prefix}{name} must be {allowed}, got {value!r}``."""
+
+    def __init__(self, obj, prefix: str):
+        self.obj, self.prefix = obj, prefix
+
+    def fail(self, name: str, allowed: str):
+        raise ValueError(f"{self.prefix}{name} must be {allowed}, got {getattr(self.obj, name)!r}")
+
+    def choices(self, pairs) -> None:
+        for name, allowed in pairs:
+            if getattr(self.obj, name) not in allowed:
+                self.fail(name, "one of " + ", ".join(allowed))
+
+    def ints(self, names, lo: int = 1, optional: bool = False, allowed: str | None = None) -> None:
+        """Integers >= ``lo`` (``optional``: or None)."""
+        what = allowed or (("a positive integer" if lo == 1 else f"an integer >= {lo}") + (" or null" if optional else ""))
+        for name in names:
+            v = getattr(self.obj, name)
+            if not (optional and v is None) and (not _is_int(v) or v < lo):
+                self.fail(name, what)
+
+    def numbers(self, names, hi: float | None, lo_open: bool = True) -> None:
+        """Numbers in (0, hi] (``lo_open``) or [0, hi]; ``hi=None``: no upper bound."""
+        if hi is None:
+            what = "a number > 0" if lo_open else "a number >= 0"
+        else:
+            what = f"a number in {'(' if lo_open else '['}0, {hi:g}]"
+        for name in names:
+            v = getattr(self.obj, name)
+            if (isinstance(v, bool) or not isinstance(v, (int, float))
+                    or not ((v > 0 if lo_open else v >= 0) and (hi is None or v <= hi))):  # nan fails
+                self.fail(name, what)
+
+    def flags(self, names) -> None:
+        for name in names:
+            if not isinstance(getattr(self.obj, name), bool):
+                self.fail(name, "true or false")
+
+    def hidden(self) -> None:
+        """``hidden``: a non-empty list of positive widths (one integer is one layer), stored as a tuple."""
+        hidden = self.obj.hidden
+        hidden = (hidden,) if _is_int(hidden) else hidden
+        if not isinstance(hidden, (list, tuple)) or not hidden or not all(_is_int(h) and h > 0 for h in hidden):
+            self.fail("hidden", "a non-empty list of positive integers")
+        object.__setattr__(self.obj, "hidden", tuple(hidden))
+
+    def buffer_holds_batch(self) -> None:
+        b, m, p = self.obj.buffer_size, self.obj.batch_size, self.prefix
+        if b < m:
+            raise ValueError(f"{p}buffer_size ({b}) must be >= {p}batch_size ({m})")
+
+
 @dataclasses.dataclass(frozen=True)
 class RunSettings:
     """The run's own settings (top-level keys of the run config beside :class:`Params`'s)."""
@@ -96,17 +154,13 @@ class RunSettings:
     cache_dir: str | None = None  # prelearned tables cache; None: .cache/prelearn under the launch directory
 
     def __post_init__(self):
-        for name, lo in (("seed", 0), ("trials", 1), ("max_steps", 1), ("memory_limit", 1)):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < lo:
-                raise ValueError(f"{name} must be {'a positive integer' if lo else 'an integer >= 0'}, got {value!r}")
-        for name in ("resume", "progress", "episodes_csv"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
-        if self.save_tables not in SAVE_TABLES:
-            raise ValueError(f"save_tables must be one of {', '.join(SAVE_TABLES)}, got {self.save_tables!r}")
+        c = Checks(self, "")
+        c.ints(("seed",), lo=0)
+        c.ints(("trials", "max_steps", "memory_limit"))
+        c.flags(("resume", "progress", "episodes_csv"))
+        c.choices((("save_tables", SAVE_TABLES),))
         if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir):
-            raise ValueError(f"cache_dir must be a directory path or null, got {self.cache_dir!r}")
+            c.fail("cache_dir", "a directory path or null")
 
     @classmethod
     def of(cls, cfg: dict) -> "RunSettings":

@@ -148,7 +148,7 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
               nets: PrelearnedNets | None = None) -> TrialResult:
     """One trial of any method with the mlp backend (docs/behaviour.md 4-5 with networks); CQ-family
     methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`); the deep
-    family trains on the native TorchRL env (:func:`deepcq.neural.marl_trial.run_deep_trial`)."""
+    family trains on the native TorchRL env (:func:`run_deep_batch`, a batch of one)."""
     from deepcq.neural import kernels
     from deepcq.neural.learner import DQN, setup_torch
     from deepcq.neural.nets import features

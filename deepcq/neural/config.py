@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from deepcq.params import Checks
+
 FEATURES = ("onehot", "coords")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOSSES = ("mse", "huber")
@@ -18,64 +20,6 @@ MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_sha
                     "tie_tolerance", "offset_td")
 #: torchrl's ``distance_loss`` names, which DQNLoss and QMixerLoss take (BenchMARL: l2)
 DEEP_LOSSES = ("l2", "smooth_l1", "l1")
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-class _Checks:
-    """One-line checks of a settings dataclass's fields (``MLPConfig``, ``DeepConfig``): each failure is
-    ``{prefix}{name} must be {allowed}, got {value!r}``."""
-
-    def __init__(self, obj, prefix: str):
-        self.obj, self.prefix = obj, prefix
-
-    def fail(self, name: str, allowed: str):
-        raise ValueError(f"{self.prefix}{name} must be {allowed}, got {getattr(self.obj, name)!r}")
-
-    def choices(self, pairs) -> None:
-        for name, allowed in pairs:
-            if getattr(self.obj, name) not in allowed:
-                self.fail(name, "one of " + ", ".join(allowed))
-
-    def ints(self, names, lo: int = 1, optional: bool = False, allowed: str | None = None) -> None:
-        """Integers >= ``lo`` (``optional``: or None)."""
-        what = allowed or (("a positive integer" if lo == 1 else f"an integer >= {lo}") + (" or null" if optional else ""))
-        for name in names:
-            v = getattr(self.obj, name)
-            if not (optional and v is None) and (not _is_int(v) or v < lo):
-                self.fail(name, what)
-
-    def numbers(self, names, hi: float | None, lo_open: bool = True) -> None:
-        """Numbers in (0, hi] (``lo_open``) or [0, hi]; ``hi=None``: no upper bound."""
-        if hi is None:
-            what = "a number > 0" if lo_open else "a number >= 0"
-        else:
-            what = f"a number in {'(' if lo_open else '['}0, {hi:g}]"
-        for name in names:
-            v = getattr(self.obj, name)
-            if (isinstance(v, bool) or not isinstance(v, (int, float))
-                    or not ((v > 0 if lo_open else v >= 0) and (hi is None or v <= hi))):  # nan fails
-                self.fail(name, what)
-
-    def flags(self, names) -> None:
-        for name in names:
-            if not isinstance(getattr(self.obj, name), bool):
-                self.fail(name, "true or false")
-
-    def hidden(self) -> None:
-        """``hidden``: a non-empty list of positive widths (one integer is one layer), stored as a tuple."""
-        hidden = self.obj.hidden
-        hidden = (hidden,) if _is_int(hidden) else hidden
-        if not isinstance(hidden, (list, tuple)) or not hidden or not all(_is_int(h) and h > 0 for h in hidden):
-            self.fail("hidden", "a non-empty list of positive integers")
-        object.__setattr__(self.obj, "hidden", tuple(hidden))
-
-    def buffer_holds_batch(self) -> None:
-        b, m, p = self.obj.buffer_size, self.obj.batch_size, self.prefix
-        if b < m:
-            raise ValueError(f"{p}buffer_size ({b}) must be >= {p}batch_size ({m})")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +51,7 @@ class DeepConfig:
     loss: str = "l2"  # BenchMARL loss_function
 
     def __post_init__(self):
-        c = _Checks(self, "backend.deep.")
+        c = Checks(self, "backend.deep.")
         c.ints(("envs", "steps_per_batch", "updates_per_batch", "batch_size", "buffer_size", "mixer_embed_dim",
                 "target_period"))
         if self.frames != "cq":
@@ -176,7 +120,7 @@ class MLPConfig:
     deep: DeepConfig = dataclasses.field(default_factory=DeepConfig)  # iql, vdn, qmix (backend.deep.*)
 
     def __post_init__(self):
-        c = _Checks(self, "backend.")
+        c = Checks(self, "backend.")
         c.choices((("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
                    ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
                    ("prelearn_mode", PRELEARN_MODES), ("prelearn_engine", PRELEARN_ENGINES)))

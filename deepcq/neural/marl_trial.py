@@ -95,13 +95,13 @@ def cq_frames(game: Game, params, seed: int) -> int:
 
 
 def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConfig, episodes: int,
-                   budgets: list[int | None] | None = None, progress=None):
+                   budgets: list[int | None], progress=None):
     """The trials ``seeds`` of ``method`` (family ``deep``) on ``game``, trained together with the settings
     ``config.deep``; yields ``(i, TrialResult)`` as trial ``seeds[i]`` meets its budget.
 
     Each trial has its own networks (initialised from its seed), its own ``envs`` copies of the game
     (seeded from its seed), its own replay (sampled with a generator seeded from it) and its own frame
-    budget (``budgets[i]``, or ``config.deep.frames``), epsilon schedule and exploration stream
+    budget (``budgets[i]`` frames, or None: ``episodes`` alone), epsilon schedule and exploration stream
     (:class:`deepcq.neural.marl.PerTrialGreedy`).  The copies of every trial are one env and one
     collector, and one loss trains all the networks (:mod:`deepcq.neural.seed_stack`).  A trial that has
     met its budget goes on learning with the others until the last one has (its results are those of
@@ -109,7 +109,6 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
     from deepcq.neural.learner import setup_torch
 
     deep, S, E = config.deep, len(seeds), config.deep.envs
-    budgets = list(budgets) if budgets is not None else [deep.frames] * S
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
     # small networks: one thread is faster than several contending ones (docs/deep_baselines_methods.md)
@@ -166,6 +165,8 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
 
 def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, episodes: int,
                    progress=None) -> TrialResult:
-    """One trial of ``method`` (family ``deep``): a batch of one (:func:`run_deep_batch`)."""
-    [(_, result)] = run_deep_batch(game, method, [seed], config, episodes, progress=progress)
+    """One trial of ``method`` (family ``deep``): a batch of one (:func:`run_deep_batch`), with the frame
+    budget ``config.deep.frames`` (a number or None; ``cq`` is resolved by
+    :func:`deepcq.neural.backend.run_deep_batch`)."""
+    [(_, result)] = run_deep_batch(game, method, [seed], config, episodes, [config.deep.frames], progress)
     return result

@@ -52,32 +52,30 @@ def parse_args(argv: list[str]) -> dict:
     return args
 
 
-def curve(d: Path, bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
-    """``(frames, [trials, bins])``: each trial's mean steps of the episodes that finished in each of
-    ``bins`` equal frame bins, up to the smallest budget among the trials (NaN where none finished)."""
+def checkpoints(d: Path) -> list[dict]:
+    """Every trial checkpoint of the run ``d`` (``trials/trial_NNN.pt``), in trial order."""
     import torch
 
-    saved = [torch.load(p, weights_only=True) for p in sorted((d / "trials").glob("trial_*.pt"))]
+    return [torch.load(p, weights_only=True) for p in sorted((d / "trials").glob("trial_*.pt"))]
+
+
+def curve(saved: list[dict], bins: int = BINS) -> tuple[np.ndarray, np.ndarray]:
+    """``(frames, [trials, bins])``: each trial's (checkpoint's) mean steps of the episodes that finished
+    in each of ``bins`` equal frame bins, up to the smallest budget among the trials (NaN where none
+    finished)."""
     top = min(int(s["curve_frames"][-1]) for s in saved)
     edges = np.linspace(0, top, bins + 1)
     rows = []
     for s in saved:
         frames, steps = s["curve_frames"].numpy(), s["curve_steps"].numpy().astype(float)
-        which = np.digitize(frames, edges[1:-1])
-        rows.append([steps[(which == b) & (frames <= top)].mean() if ((which == b) & (frames <= top)).any()
-                     else np.nan for b in range(bins)])
+        which = np.where(frames <= top, np.digitize(frames, edges[1:-1]), -1)
+        rows.append([steps[which == b].mean() if (which == b).any() else np.nan for b in range(bins)])
     return (edges[:-1] + edges[1:]) / 2, np.array(rows)
 
 
 def _summary(d: Path) -> dict | None:
     path = d / "summary.json"
     return json.loads(path.read_text()) if path.exists() else None
-
-
-def _frames(d: Path) -> float:
-    import torch
-
-    return float(np.mean([int(torch.load(p, weights_only=True)["frames"]) for p in (d / "trials").glob("trial_*.pt")]))
 
 
 def _cell(s: dict | None) -> str:
@@ -103,22 +101,24 @@ def write_docs(args: dict) -> Path:
               "|---|---|---|" + "---|" * len(DEEP)]
     detail = ["", "| game | method | trials | frames per trial | wall time |", "|---|---|---|---|---|"]
     for game in GAMES:
-        deep = {m: run_dir(out, m, game, "mlp") for m in DEEP}
-        found = {m: d for m, d in deep.items() if _summary(d) is not None}
-        if not found:
+        deep = {m: _summary(run_dir(out, m, game, "mlp")) for m in DEEP}
+        if not any(deep.values()):
             continue
         tab = {m: _summary(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
         tab = {m: s for m, s in tab.items() if s is not None}
         best = min(tab, key=lambda m: tab[m]["steps_mean"]) if tab else None
-        cells = [_cell(_summary(deep[m])) for m in DEEP]
+        cells = [_cell(deep[m]) for m in DEEP]
         lines.append(f"| {game} | {MIN_STEPS.get(game, '')} | "
                      + (f"{best} {_cell(tab[best])} [{tab[best]['trials']}]" if best else "not run (make reproduce)")
                      + " | " + " | ".join(cells) + " |")
         curves, xs = {}, {}
-        for m, d in found.items():
-            s = _summary(d)
-            detail.append(f"| {game} | {m} | {s['trials']} | {_frames(d):,.0f} | {s['wall_s'] / 60:.1f} min |")
-            xs[m], curves[m] = curve(d)
+        for m, s in deep.items():
+            if s is None:
+                continue
+            saved = checkpoints(run_dir(out, m, game, "mlp"))
+            frames = np.mean([int(c["frames"]) for c in saved])
+            detail.append(f"| {game} | {m} | {s['trials']} | {frames:,.0f} | {s['wall_s'] / 60:.1f} min |")
+            xs[m], curves[m] = curve(saved)
         figures.learning_curves(docs / "figures" / f"deep_{game}.png", curves, f"{game}: deep baselines",
                                 min_steps=MIN_STEPS.get(game), xs=xs, xlabel="frames (joint steps of a trial)",
                                 ylabel="mean steps of the episodes finished")

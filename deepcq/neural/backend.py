@@ -134,13 +134,19 @@ def run_deep_batch(game: Game, method: Method, params: Params, seeds: list[int],
                    episodes: int | None = None, progress=None):
     """The trials ``seeds`` of a deep method (iql, vdn, qmix) trained together; yields ``(i, TrialResult)``
     as trial ``seeds[i]`` meets its budget (:func:`deepcq.neural.marl_trial.run_deep_batch`).  With
-    ``backend.deep.frames: cq`` each trial's budget is the frames tabular GPCQ spends with its seed."""
+    ``backend.deep.frames: cq`` each trial's budget is the frames tabular GPCQ spends with its seed (kept as
+    ``fair_frames``), cut to ``backend.deep.frames_cap`` when that is set."""
     from deepcq.neural.marl_trial import cq_frames, run_deep_batch as run
 
     episodes = params.budget(method.family) if episodes is None else episodes
     frames = config.deep.frames
-    budgets = [cq_frames(game, params, s) for s in seeds] if frames == "cq" else [frames] * len(seeds)
-    yield from run(game, method, seeds, config, episodes, budgets, progress)
+    fair = [cq_frames(game, params, s) for s in seeds] if frames == "cq" else [frames] * len(seeds)
+    cap = config.deep.frames_cap
+    budgets = [b if b is None or cap is None else min(b, cap) for b in fair]
+    for i, result in run(game, method, seeds, config, episodes, budgets, progress):
+        if frames == "cq":
+            result.tables["fair_frames"] = torch.tensor(fair[i])  # before the cap, for the page
+        yield i, result
 
 
 def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLPConfig | None = None,

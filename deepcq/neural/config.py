@@ -30,6 +30,7 @@ class DeepConfig:
 
     envs: int = 32  # B: copies of the game stepped together (one native TorchRL env, deepcq.envs.torchrl_env)
     frames: int | str | None = "cq"  # frame budget (joint steps over the copies): cq = tabular GPCQ's frames on the game, prelearning included (fair budget); None = the run's episodes
+    frames_cap: int | None = None  # a frame budget (``frames``, cq included) above this is cut to it: a study held to a wall time, whose page says where the cap bit; None = no cap
     steps_per_batch: int = 4  # joint steps of every copy per collection (the collector's frames_per_batch / envs)
     updates_per_batch: int = 4  # optimizer steps after each collection: one per 32 frames (BenchMARL: one per 6)
     batch_size: int = 128  # transitions per optimizer step (BenchMARL off_policy_train_batch_size)
@@ -43,7 +44,7 @@ class DeepConfig:
     grad_clip: float = 5.0  # max gradient norm, 0 = none (BenchMARL clip_grad_val with clip_grad_norm)
     gamma: float = 0.99  # BenchMARL gamma
     eps_init: float = 0.8  # EGreedyModule's annealed epsilon: from (BenchMARL exploration_eps_init) ...
-    eps_end: float = 0.01  # ... to (BenchMARL exploration_eps_end) ...
+    eps_end: float = 0.05  # ... to this (PyMARL's epsilon_finish; BenchMARL 0.01 loops: docs/deep_baselines_methods.md, "Sweep") ...
     anneal: int | None = None  # ... over this many frames; None = the first third of the budget (BenchMARL)
     target_update: str = "hard"  # HardUpdate or SoftUpdate (BenchMARL: soft, which lags at our update rate)
     tau: float = 0.005  # soft: polyak rate (BenchMARL polyak_tau)
@@ -56,7 +57,7 @@ class DeepConfig:
                 "target_period"))
         if self.frames != "cq":
             c.ints(("frames",), optional=True, allowed="a positive integer, cq or null")
-        c.ints(("anneal",), optional=True)
+        c.ints(("anneal", "frames_cap"), optional=True)
         c.choices((("activation", ACTIVATIONS), ("target_update", TARGET_UPDATES), ("loss", DEEP_LOSSES)))
         c.hidden()
         c.numbers(("lr",), hi=10.0)

@@ -152,7 +152,7 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
                         if s not in done and got >= episodes and (not by_frames or frames >= budgets[s]):
                             done.add(s)
                             records = logs[s].records[-episodes:] if by_frames else logs[s].records[:episodes]
-                            tables = {**parts.tables(s), "frames": torch.tensor(frames),
+                            tables = {**parts.tables(s), "frames": torch.tensor(frames), "budget": torch.tensor(budgets[s] or 0),
                                       "updates": torch.tensor(updates), **logs[s].curve()}
                             yield s, trial_result(records, game.n_agents, tables, time.perf_counter() - t0)
                     if len(done) == S:

@@ -78,6 +78,13 @@ def _summary(d: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _config(d: Path) -> dict:
+    import yaml
+
+    path = d / "config.yaml"
+    return yaml.safe_load(path.read_text()) if path.exists() else {}
+
+
 def _cell(s: dict | None) -> str:
     return "not run" if s is None else f"{s['steps_mean']:.1f} ± {s['steps_std']:.1f} ({s['finished_share'] * 100:.0f} %)"
 
@@ -99,7 +106,10 @@ def write_docs(args: dict) -> Path:
               f"runs under `{args['tabular_from']}` (`make reproduce`; their trials in brackets).", "",
               "| game | minimum | best tabular CQ method | " + " | ".join(DEEP) + " |",
               "|---|---|---|" + "---|" * len(DEEP)]
-    detail = ["", "| game | method | trials | frames per trial | wall time |", "|---|---|---|---|---|"]
+    detail = ["", "Frames per trial: the mean over the trials of the frames each had spent when it met its budget; "
+              "fair budget: the mean of the CQ family's frames on the game with the trials' seeds, before any "
+              "`backend.deep.frames_cap` (the runs below that used one: its value beside the method).", "",
+              "| game | method | trials | frames per trial | fair budget | wall time |", "|---|---|---|---|---|---|"]
     for game in GAMES:
         deep = {m: _summary(run_dir(out, m, game, "mlp")) for m in DEEP}
         if not any(deep.values()):
@@ -117,12 +127,15 @@ def write_docs(args: dict) -> Path:
                 continue
             saved = checkpoints(run_dir(out, m, game, "mlp"))
             frames = np.mean([int(c["frames"]) for c in saved])
-            detail.append(f"| {game} | {m} | {s['trials']} | {frames:,.0f} | {s['wall_s'] / 60:.1f} min |")
+            fair = np.mean([int(c["fair_frames"]) for c in saved]) if all("fair_frames" in c for c in saved) else None
+            cap = _config(run_dir(out, m, game, "mlp")).get("backend", {}).get("deep", {}).get("frames_cap")
+            detail.append(f"| {game} | {m}{f' (cap {cap:,})' if cap else ''} | {s['trials']} | {frames:,.0f} | "
+                          f"{'' if fair is None else f'{fair:,.0f}'} | {s['wall_s'] / 60:.1f} min |")
             xs[m], curves[m] = curve(saved)
         figures.learning_curves(docs / "figures" / f"deep_{game}.png", curves, f"{game}: deep baselines",
                                 min_steps=MIN_STEPS.get(game), xs=xs, xlabel="frames (joint steps of a trial)",
                                 ylabel="mean steps of the episodes finished")
-        detail.append(f"| | ![{game}](figures/deep_{game}.png) | | | |")
+        detail.append(f"| | ![{game}](figures/deep_{game}.png) | | | | |")
     path = docs / "deep_baselines.md"
     dio.write_text(path, "\n".join(lines + detail) + "\n")
     return path

@@ -3,6 +3,7 @@ finished agents, learning on TunnelToGoal, and one-line refusals (docs/deep_base
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -139,6 +140,17 @@ def test_trials_of_a_batch_keep_their_own_frame_budgets(tmp_path):
     for s in (0, 1):
         spent = int(got[s].tables["frames"])
         assert budgets[s] <= spent < budgets[s] + 16 and len(got[s].steps) == 3
+        assert int(got[s].tables["budget"]) == int(got[s].tables["fair_frames"]) == budgets[s]
+    # frames_cap cuts the larger budget only, and each checkpoint keeps the fair one beside it
+    cap = min(budgets) + 40
+    capped = dict(run_deep_batch(game, get_method("vdn"), params, [0, 1],
+                                 MLPConfig(deep=dataclasses.replace(deep, frames_cap=cap)), episodes=3))
+    for s in (0, 1):
+        assert int(capped[s].tables["budget"]) == min(budgets[s], cap)
+        assert int(capped[s].tables["fair_frames"]) == budgets[s]
+        assert min(budgets[s], cap) <= int(capped[s].tables["frames"]) < min(budgets[s], cap) + 16
+    small = budgets.index(min(budgets))
+    assert (capped[small].steps == got[small].steps).all()  # an uncut budget trains as before
 
 
 def test_episodes_are_recorded_over_the_copies_in_the_order_they_finish():
@@ -266,9 +278,9 @@ RANDOM_STEPS = 411
 def test_iql_learns_tunnel_to_goal(tmp_path):
     """400 IQL episodes end far below a random policy's steps per episode.
 
-    Measured (2-core build machine, 11-15 s): the last 100 episodes averaged 24.0 steps with seed 0 (the
-    optimum is 11), 26.6 and 24.5 with seeds 1 and 2; one network per agent here (with the shared
-    default, seeds 0-2 trained together averaged 26.7, 85.3 and 46.9)."""
+    Measured (2-core build machine, 11-13 s): the last 100 episodes averaged 32.1 steps with seed 0 (the
+    optimum is 11), 26.1 and 23.2 with seeds 1 and 2; one network per agent here
+    (docs/deep_baselines_methods.md, "Measured")."""
     runmod.run(config("method=iql", "backend=mlp", "env=tunnel_to_goal", "trials=1", "episodes=400",
                       "max_steps=500", "backend.deep.share_params=false", "backend.deep.frames=null", "progress=false",
                       f"cache_dir={tmp_path / 'c'}"), tmp_path / "iql", log=lambda *_: None)

@@ -381,6 +381,8 @@ def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp
     row = next(line for line in page.splitlines() if line.startswith("| pursuit1 | 4 |"))
     assert "gpcq" in row and "[2]" in row and row.count("not run") == 2  # iql and qmix were not asked for
     assert "python -m deepcq.deep_baselines methods=vdn" in page
+    wins = next(line for line in page.splitlines() if line.startswith("| pursuit1 | vdn "))
+    assert "[2] | gpcq " in wins and wins.split("|")[-2].strip() in ("deep", "tabular", "tie")
     assert (tmp_path / "docs" / "figures" / "deep_pursuit1.png").stat().st_size > 0
     saved = torch.load(tmp_path / "out" / "pursuit1" / "vdn-mlp-seed0" / "trials" / "trial_001.pt", weights_only=True)
     assert len(saved["curve_steps"]) == len(saved["curve_frames"]) >= 5

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +102,9 @@ def write_docs(args: dict) -> Path:
     lines += [f"- `{r['command']}` ({r['wall_s'] / 60:.1f} min, {r['finished']})" for r in runs] or ["- none logged"]
     lines += ["", "Steps: mean ± std over the last 100 episodes of every trial pooled (the thesis's statistic), "
               "finished share in brackets. Deep methods: `trials` trials at the fair budget (each trial the frames "
-              "tabular GPCQ spends on the game with its seed, prelearning included; pursuit capped at "
+              "tabular GPCQ spends on the game with its seed, prelearning included, unless a run was given a "
+              "`backend.deep.frames_cap`: the table after the figures gives each run's frames beside its fair "
+              "budget; pursuit capped at "
               f"{args['pursuit_max_steps']} steps per episode, as `make reproduce` runs it). Tabular: the CQ family's "
               f"runs under `{args['tabular_from']}` (`make reproduce`; their trials in brackets).", "",
               "| game | minimum | best tabular CQ method | " + " | ".join(DEEP) + " |",
@@ -137,8 +140,46 @@ def write_docs(args: dict) -> Path:
                                 ylabel="mean steps of the episodes finished")
         detail.append(f"| | ![{game}](figures/deep_{game}.png) | | | | |")
     path = docs / "deep_baselines.md"
-    dio.write_text(path, "\n".join(lines + detail) + "\n")
+    dio.write_text(path, "\n".join(lines + wins_where(args) + reading(docs) + detail) + "\n")
     return path
+
+
+def wins_where(args: dict) -> list[str]:
+    """Per game, the best deep method against the best tabular CQ-family method (lowest final mean steps):
+    their ratio with a bootstrap 95 % interval and Welch's p-value over the trials' final means."""
+    from deepcq.studies.compare import final_steps, statistics
+
+    rows = []
+    for game in GAMES:
+        deep = {m: final_steps(run_dir(args["out"], m, game, "mlp")) for m in DEEP}
+        tab = {m: final_steps(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
+        deep, tab = ({m: a for m, a in d.items() if a.size} for d in (deep, tab))
+        if not deep or not tab:
+            continue
+        d, t = (min(x, key=lambda m: x[m].mean()) for x in (deep, tab))
+        with warnings.catch_warnings():  # trials with identical means (every one at the minimum) give no t
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p, (lo, hi) = statistics(tab[t], deep[d])
+        ratio = deep[d].mean() / tab[t].mean()
+        exact = np.ptp(deep[d].mean(axis=1)) == np.ptp(tab[t].mean(axis=1)) == 0  # no spread on either side
+        verdict = "tie" if ratio == 1 or not (p < 0.05 or exact) else ("deep" if ratio < 1 else "tabular")
+        rows.append(f"| {game} | {d} {deep[d].mean():.1f} [{len(deep[d])}] | {t} {tab[t].mean():.1f} [{len(tab[t])}] | "
+                    f"{ratio:.2f} ({lo:.2f}-{hi:.2f}) | {p:.2g} | {verdict} |")
+    if not rows:
+        return []
+    return ["", "## What wins where", "",
+            "Per game, the best deep method against the best tabular CQ-family method (each by its mean final "
+            "steps; trials in brackets). Ratio: deep over tabular, with a bootstrap 95 % interval resampling trials; "
+            "p: Welch's t-test of the trials' final means; the winner is the lower one where p < 0.05.", "",
+            "| game | best deep | best tabular CQ | ratio (95 % interval) | p | wins |", "|---|---|---|---|---|---|",
+            *rows]
+
+
+def reading(docs: Path) -> list[str]:
+    """The hand-written reading of the runs (``docs/deep_baselines_reading.md``), when there is one."""
+    path = docs / "deep_baselines_reading.md"
+    return ["", "## Why", "", f"Hand-written, from the runs on this page (`{path.name}`):", "", path.read_text().strip()] \
+        if path.exists() else []
 
 
 def main(argv: list[str] | None = None) -> int:

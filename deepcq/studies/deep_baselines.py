@@ -79,6 +79,14 @@ def _summary(d: Path) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _shown(path: Path) -> str:
+    """``path`` relative to the working directory when it lies under it (the page names no machine's paths)."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def _config(d: Path) -> dict:
     import yaml
 
@@ -109,7 +117,7 @@ def write_docs(args: dict) -> Path:
               "`backend.deep.frames_cap`: the table after the figures gives each run's frames beside its fair "
               "budget; pursuit capped at "
               f"{args['pursuit_max_steps']} steps per episode, as `make reproduce` runs it). Tabular: the CQ family's "
-              f"runs under `{args['tabular_from']}` (`make reproduce`; their trials in brackets).", "",
+              f"runs under `{_shown(args['tabular_from'])}` (`make reproduce`; their trials in brackets).", "",
               "| game | minimum | best tabular CQ method | " + " | ".join(DEEP) + " |",
               "|---|---|---|" + "---|" * len(DEEP)]
     detail = ["", "Frames per trial: the mean over the trials of the frames each had spent when it met its budget; "

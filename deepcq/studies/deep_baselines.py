@@ -82,7 +82,7 @@ def _summary(d: Path) -> dict | None:
 def _shown(path: Path) -> str:
     """``path`` relative to the working directory when it lies under it (the page names no machine's paths)."""
     try:
-        return str(path.resolve().relative_to(Path.cwd().resolve()))
+        return str(path.absolute().relative_to(Path.cwd()))
     except ValueError:
         return str(path)
 

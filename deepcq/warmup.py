@@ -1,0 +1,77 @@
+"""Compile every numba loop of the package once, into numba's on-disk cache, before parallel users start.
+
+    python -m deepcq.warmup [PART,...]      PART: tabular, mlp-cq, mlp-others; default: all of them
+
+On a fresh clone the cache is empty, so every process that runs a loop first compiles it: the two
+pytest workers and the tests' subprocesses would each compile the same loops at the same time.
+Tiny runs of every method on both backends (and of the native TorchRL environment) fill the cache
+once; with no part named, in two processes side by side (the CQ family with networks in one, the
+rest in the other: about the same compile time each).  Later processes load from the cache.  The
+test suite's ``tests/conftest.py`` runs it when no cache file exists.  Nothing is written outside a
+temporary folder and numba's ``__pycache__`` folders.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+#: a tiny protocol: enough steps for every loop to run once
+TINY = ["env=tunnel_to_goal", "experiment=quick", "trials=2", "episodes=4", "prelearn.episodes=4", "max_steps=40",
+        "progress=false", "save_tables=all"]
+MLP = ["backend=mlp", "backend.num_threads=1", "backend.warmup=8", "backend.batch_size=8", "backend.fit_steps=5", "backend.deep.frames=null",
+       "backend.deep.envs=2", "backend.deep.batch_size=8", "backend.deep.hidden=[8]"]
+
+
+def _runs(part: str) -> list[list[str]]:
+    from deepcq.methods import BASELINES, CQ_FAMILY, DEEP
+
+    if part == "tabular":
+        return [["backend=tabular", f"method={m}"] for m in BASELINES + CQ_FAMILY]
+    return [[*MLP, f"method={m}"] for m in (CQ_FAMILY if part == "mlp-cq" else BASELINES + DEEP)]
+
+
+PARTS = ("tabular", "mlp-cq", "mlp-others")
+#: the parts in each of the two processes of a full warm-up
+HALVES = ("mlp-cq", "tabular,mlp-others")
+
+
+def warm(part: str) -> None:
+    """Run every method of ``part`` on a tiny protocol, in this process."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from deepcq import run as runmod
+    from deepcq.studies.reproduce import CONFIGS
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, overrides in enumerate(_runs(part)):
+            with initialize_config_dir(version_base="1.3", config_dir=str(CONFIGS)):
+                cfg = OmegaConf.to_container(compose(config_name="config", overrides=[*TINY, *overrides,
+                                                                                      f"cache_dir={tmp}/c"]))
+            runmod.run(cfg, Path(tmp) / str(i), log=lambda *_: None)
+    if part == "mlp-others":
+        from deepcq.envs.torchrl_env import make
+
+        make("tunnel_to_goal", batch_size=2, max_steps=20).rollout(5, break_when_any_done=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parts = argv[0].split(",") if argv else None
+    bad = [p for p in parts or [] if p not in PARTS]
+    if bad:
+        print(f"error: unknown part {bad[0]!r}; allowed: {', '.join(PARTS)}", file=sys.stderr)
+        return 2
+    if parts is None:
+        procs = [subprocess.Popen([sys.executable, "-m", "deepcq.warmup", half]) for half in HALVES]
+        return max(p.wait() for p in procs)
+    for part in parts:
+        warm(part)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""The test session's setup, for the two xdist workers of ``make test`` sharing two cores.
+
+* One torch (OpenMP) thread per process, workers and the tests' subprocesses alike: torch's default
+  of one thread per core makes two busy workers spin against each other, and a small network's step
+  then takes many times as long.
+* On a fresh clone (no numba cache file yet), ``python -m deepcq.warmup`` compiles every numba loop
+  once, in two processes, before the workers start; otherwise each worker would compile the same
+  loops at the same time.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+PACKAGE = Path(__file__).resolve().parents[1] / "deepcq"
+
+
+def pytest_configure(config):
+    workers = getattr(config.option, "numprocesses", None) or 0
+    is_worker = hasattr(config, "workerinput")
+    if is_worker or not isinstance(workers, int) or workers < 2 or any(PACKAGE.rglob("*.nbc")):
+        return
+    proc = subprocess.run([sys.executable, "-m", "deepcq.warmup"], capture_output=True, text=True)
+    if proc.returncode:  # the tests will compile what they need themselves
+        last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        print(f"deepcq.warmup failed ({last}); the workers compile on their own", file=sys.stderr)

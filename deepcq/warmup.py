@@ -13,6 +13,8 @@ temporary folder and numba's ``__pycache__`` folders.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import subprocess
 import sys
 import tempfile
@@ -52,6 +54,14 @@ def warm(part: str) -> None:
                 cfg = OmegaConf.to_container(compose(config_name="config", overrides=[*TINY, *overrides,
                                                                                       f"cache_dir={tmp}/c"]))
             runmod.run(cfg, Path(tmp) / str(i), log=lambda *_: None)
+        if part == "tabular":  # the traced replay of a learning episode, and the joint-state search
+            from deepcq import evaluate
+            from deepcq.envs.game import maze_game
+            from deepcq.envs.solve import min_joint_steps
+
+            with contextlib.redirect_stdout(io.StringIO()):
+                evaluate.main([str(Path(tmp) / str(len(_runs(part)) - 1)), "--episode", "1"])
+            min_joint_steps(maze_game("tunnel_to_goal"))
     if part == "mlp-others":
         from deepcq.envs.torchrl_env import make
 

@@ -124,9 +124,9 @@ def write_docs(args: dict) -> Path:
               "fair budget: the mean of the CQ family's frames on the game with the trials' seeds, before any "
               "`backend.deep.frames_cap` (the runs below that used one: its value beside the method).", "",
               "| game | method | trials | frames per trial | fair budget | wall time |", "|---|---|---|---|---|---|"]
-    for game in GAMES:
+    for game in GAMES:  # the games asked for, run or not yet (a partial grid shows as one), and any other run
         deep = {m: _summary(run_dir(out, m, game, "mlp")) for m in DEEP}
-        if not any(deep.values()):
+        if not any(deep.values()) and game not in args["games"]:
             continue
         tab = {m: _summary(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
         tab = {m: s for m, s in tab.items() if s is not None}
@@ -135,6 +135,8 @@ def write_docs(args: dict) -> Path:
         lines.append(f"| {game} | {MIN_STEPS.get(game, '')} | "
                      + (f"{best} {_cell(tab[best])} [{tab[best]['trials']}]" if best else "not run (make reproduce)")
                      + " | " + " | ".join(cells) + " |")
+        if not any(deep.values()):
+            continue
         curves, xs = {}, {}
         for m, s in deep.items():
             if s is None:

@@ -390,3 +390,21 @@ def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp
     assert study.main(argv) == 0 and "0 runs to do" in capsys.readouterr().out
     assert study.main(["methods=gpcq"]) == 2
     assert "unknown method 'gpcq'; allowed: iql, vdn, qmix" in capsys.readouterr().err
+
+
+def test_the_page_keeps_an_interrupted_invocation_and_the_games_not_run_yet(tmp_path):
+    """An invocation cut off before its end stays on the page's list with the runs it finished, and
+    every game asked for has a row even before its runs exist (a partial grid reads as one)."""
+    from deepcq.studies import deep_baselines as study
+
+    args = study.parse_args(["games=isr,pursuit2", f"out={tmp_path / 'out'}", f"docs={tmp_path / 'docs'}",
+                             f"tabular_from={tmp_path / 'tab'}"])
+    entry = study._log(args, None, {"command": "python -m deepcq.deep_baselines games=isr", "started": "2026-12-18 03:38",
+                                    "wall_s": 0.0, "finished": None})
+    study._log(args, entry, {"wall_s": 600.0, "runs_done": 3})
+    page = study.write_docs(args).read_text()
+    assert "(started 2026-12-18 03:38, interrupted after 3 runs, the last of them finished after 10.0 min)" in page
+    for game in ("isr", "pursuit2"):
+        row = next(line for line in page.splitlines() if line.startswith(f"| {game} |"))
+        assert row.count("not run") == 4  # the tabular cell and the three deep methods
+    assert "| cmu |" not in page  # not asked for, and nothing run

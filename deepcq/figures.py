@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 from pathlib import Path
 
 import matplotlib
@@ -56,11 +58,13 @@ def learning_curves(path: Path, curves: dict, title: str, min_steps: float | Non
     for name, curve in curves.items():
         curve = np.asarray(curve, dtype=float)
         x = xs[name] if xs and name in xs else (np.arange(curve.shape[-1]) + 1) * block
-        if curve.ndim == 2:
-            line = ax.plot(x, curve.mean(axis=0), label=name, lw=1.2)[0]
-            if len(curve) > 1:
-                ax.fill_between(x, np.percentile(curve, 10, axis=0), np.percentile(curve, 90, axis=0),
-                                color=line.get_color(), alpha=0.2)
+        if curve.ndim == 2:  # NaN: a trial with no value there (no episode finished in a bin); all-NaN: a gap
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                line = ax.plot(x, np.nanmean(curve, axis=0), label=name, lw=1.2)[0]
+                if len(curve) > 1:
+                    ax.fill_between(x, np.nanpercentile(curve, 10, axis=0), np.nanpercentile(curve, 90, axis=0),
+                                    color=line.get_color(), alpha=0.2)
             continue
         ax.plot(x, curve, label=name, lw=1.2)
     if min_steps:

@@ -382,7 +382,7 @@ def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp
     assert "gpcq" in row and "[2]" in row and row.count("not run") == 2  # iql and qmix were not asked for
     assert "python -m deepcq.deep_baselines methods=vdn" in page
     wins = next(line for line in page.splitlines() if line.startswith("| pursuit1 | vdn "))
-    assert "[2] | gpcq " in wins and wins.split("|")[-2].strip() in ("deep", "tabular", "tie")
+    assert "[2] | gpcq " in wins and wins.split("|")[-2].strip() in ("deep", "tabular", "tie", "not settled")
     assert (tmp_path / "docs" / "figures" / "deep_pursuit1.png").stat().st_size > 0
     saved = torch.load(tmp_path / "out" / "pursuit1" / "vdn-mlp-seed0" / "trials" / "trial_001.pt", weights_only=True)
     assert len(saved["curve_steps"]) == len(saved["curve_frames"]) >= 5
@@ -408,3 +408,27 @@ def test_the_page_keeps_an_interrupted_invocation_and_the_games_not_run_yet(tmp_
         row = next(line for line in page.splitlines() if line.startswith(f"| {game} |"))
         assert row.count("not run") == 4  # the tabular cell and the three deep methods
     assert "| cmu |" not in page  # not asked for, and nothing run
+
+
+@pytest.mark.parametrize("deep_steps, tab_steps, verdict", [
+    ([20, 21, 22, 23, 24], [10, 11, 12, 11, 10], "tabular"),
+    ([5, 6, 5, 6, 5], [10, 11, 12, 11, 10], "deep"),
+    ([4, 4, 4], [4, 4, 4], "tie"),
+    ([5, 5, 5], [4, 4, 4], "tabular"),  # no spread on either side: the lower one wins outright
+    ([12, 11, 900, 10, 13], [10, 11, 12, 11, 10], "not settled"),  # one bad trial of five
+])
+def test_what_wins_where_from_the_trials_final_means(tmp_path, deep_steps, tab_steps, verdict):
+    from deepcq.studies import deep_baselines as study
+    from deepcq.studies.compare import run_dir
+
+    args = study.parse_args(["games=isr", f"out={tmp_path / 'out'}", f"docs={tmp_path / 'docs'}",
+                             f"tabular_from={tmp_path / 'tab'}"])
+    for root, method, backend, means in ((args["out"], "iql", "mlp", deep_steps),
+                                         (args["tabular_from"], "gpcq", "tabular", tab_steps)):
+        trials = run_dir(root, method, "isr", backend) / "trials"
+        trials.mkdir(parents=True)
+        for i, m in enumerate(means):
+            np.savez(trials / f"trial_{i:03d}.npz", steps=np.full(100, m))
+    [row] = [line for line in study.wins_where(args) if line.startswith("| isr |")]
+    assert row.split("|")[-2].strip() == verdict
+    assert f"iql {np.mean(deep_steps):.1f} [{len(deep_steps)}]" in row

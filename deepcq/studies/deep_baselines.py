@@ -175,7 +175,8 @@ def wins_where(args: dict) -> list[str]:
             p, (lo, hi) = statistics(tab[t], deep[d])
         ratio = deep[d].mean() / tab[t].mean()
         exact = np.ptp(deep[d].mean(axis=1)) == np.ptp(tab[t].mean(axis=1)) == 0  # no spread on either side
-        verdict = "tie" if ratio == 1 or not (p < 0.05 or exact) else ("deep" if ratio < 1 else "tabular")
+        verdict = ("tie" if ratio == 1 else "not settled" if not (p < 0.05 or exact)
+                   else "deep" if ratio < 1 else "tabular")
         rows.append(f"| {game} | {d} {deep[d].mean():.1f} [{len(deep[d])}] | {t} {tab[t].mean():.1f} [{len(tab[t])}] | "
                     f"{ratio:.2f} ({lo:.2f}-{hi:.2f}) | {p:.2g} | {verdict} |")
     if not rows:
@@ -183,7 +184,8 @@ def wins_where(args: dict) -> list[str]:
     return ["", "## What wins where", "",
             "Per game, the best deep method against the best tabular CQ-family method (each by its mean final "
             "steps; trials in brackets). Ratio: deep over tabular, with a bootstrap 95 % interval resampling trials; "
-            "p: Welch's t-test of the trials' final means; the winner is the lower one where p < 0.05.", "",
+            "p: Welch's t-test of the trials' final means; the winner is the lower one where p < 0.05, \"not settled\" "
+            "otherwise (few trials with a wide spread), \"tie\" where the two are equal.", "",
             "| game | best deep | best tabular CQ | ratio (95 % interval) | p | wins |", "|---|---|---|---|---|---|",
             *rows]
 

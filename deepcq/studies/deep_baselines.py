@@ -111,6 +111,10 @@ def write_docs(args: dict) -> Path:
                                          f"started {r.get('started', '?')}, interrupted after {r.get('runs_done', 0)} "
                                          f"runs, the last of them finished after {r['wall_s'] / 60:.1f} min)")
               for r in runs] or ["- none logged"]
+    asked = [(m, g) for g in GAMES for m in DEEP if g in args["games"] and m in args["methods"]]
+    done = sum(_summary(run_dir(out, m, g, "mlp")) is not None for m, g in asked)
+    lines += ["", f"Runs finished: **{done} of the {len(asked)}** asked for"
+              + ("." if done == len(asked) else "; the rest show as \"not run\" (the same command resumes the grid).")]
     lines += ["", "Steps: mean ± std over the last 100 episodes of every trial pooled (the thesis's statistic), "
               "finished share in brackets. Deep methods: `trials` trials at the fair budget (each trial the frames "
               "tabular GPCQ spends on the game with its seed, prelearning included, unless a run was given a "

@@ -21,18 +21,18 @@ import tempfile
 from pathlib import Path
 
 #: a tiny protocol: enough steps for every loop to run once
-TINY = ["env=tunnel_to_goal", "experiment=quick", "trials=2", "episodes=4", "prelearn.episodes=4", "max_steps=40",
-        "progress=false", "save_tables=all"]
+TINY = ["trials=2", "episodes=4", "prelearn.episodes=4", "max_steps=40", "save_tables=all"]
 MLP = ["backend=mlp", "backend.num_threads=1", "backend.warmup=8", "backend.batch_size=8", "backend.fit_steps=5", "backend.deep.frames=null",
        "backend.deep.envs=2", "backend.deep.batch_size=8", "backend.deep.hidden=[8]"]
 
 
-def _runs(part: str) -> list[list[str]]:
+def _runs(part: str) -> list[tuple[str, list[str]]]:
+    """``(method, overrides)`` of every tiny run of ``part``."""
     from deepcq.methods import BASELINES, CQ_FAMILY, DEEP
 
     if part == "tabular":
-        return [["backend=tabular", f"method={m}"] for m in BASELINES + CQ_FAMILY]
-    return [[*MLP, f"method={m}"] for m in (CQ_FAMILY if part == "mlp-cq" else BASELINES + DEEP)]
+        return [(m, ["backend=tabular"]) for m in BASELINES + CQ_FAMILY]
+    return [(m, MLP) for m in (CQ_FAMILY if part == "mlp-cq" else BASELINES + DEEP)]
 
 
 PARTS = ("tabular", "mlp-cq", "mlp-others")
@@ -42,25 +42,21 @@ HALVES = ("mlp-cq", "tabular,mlp-others")
 
 def warm(part: str) -> None:
     """Run every method of ``part`` on a tiny protocol, in this process."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
     from deepcq import run as runmod
-    from deepcq.studies.reproduce import CONFIGS
+    from deepcq.studies.reproduce import cell_config
 
+    runs = _runs(part)
     with tempfile.TemporaryDirectory() as tmp:
-        for i, overrides in enumerate(_runs(part)):
-            with initialize_config_dir(version_base="1.3", config_dir=str(CONFIGS)):
-                cfg = OmegaConf.to_container(compose(config_name="config", overrides=[*TINY, *overrides,
-                                                                                      f"cache_dir={tmp}/c"]))
+        for i, (method, overrides) in enumerate(runs):
+            cfg = cell_config(method, "tunnel_to_goal", 2, [*TINY, *overrides, f"cache_dir={tmp}/c"])
             runmod.run(cfg, Path(tmp) / str(i), log=lambda *_: None)
-        if part == "tabular":  # the traced replay of a learning episode, and the joint-state search
+        if part == "tabular":  # the traced replay of a learning episode (the last run: a CQ-family one), the joint-state search
             from deepcq import evaluate
             from deepcq.envs.game import maze_game
             from deepcq.envs.solve import min_joint_steps
 
             with contextlib.redirect_stdout(io.StringIO()):
-                evaluate.main([str(Path(tmp) / str(len(_runs(part)) - 1)), "--episode", "1"])
+                evaluate.main([str(Path(tmp) / str(len(runs) - 1)), "--episode", "1"])
             min_joint_steps(maze_game("tunnel_to_goal"))
     if part == "mlp-others":
         from deepcq.envs.torchrl_env import make

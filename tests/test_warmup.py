@@ -5,7 +5,7 @@ from deepcq.methods import METHODS
 
 
 def test_the_parts_cover_every_method_on_each_of_its_backends_once():
-    runs = [(part, o[-1].removeprefix("method=")) for part in warmup.PARTS for o in warmup._runs(part)]
+    runs = [(part, m) for part in warmup.PARTS for m, _ in warmup._runs(part)]
     tabular = [m for part, m in runs if part == "tabular"]
     mlp = [m for part, m in runs if part != "tabular"]
     assert sorted(mlp) == sorted(METHODS)  # every method runs with networks

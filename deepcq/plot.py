@@ -110,7 +110,7 @@ def block_means(values: np.ndarray, block: int) -> np.ndarray:
 
 
 def summary_rows(runs: list[Path], names: list[str], metric: str, last: int) -> list[dict]:
-    from scipy import stats
+    from deepcq.significance import welch_p
 
     rows, first = [], None
     for run, name in zip(runs, names):
@@ -118,9 +118,7 @@ def summary_rows(runs: list[Path], names: list[str], metric: str, last: int) -> 
         finished, _ = records(run, "finished")
         tail = values[:, -last:]
         means = tail.mean(axis=1)
-        p = float("nan")
-        if first is not None and len(first) > 1 and len(means) > 1:
-            p = float(stats.ttest_ind(means, first, equal_var=False).pvalue)
+        p = welch_p(first, means) if first is not None else float("nan")
         first = means if first is None else first
         pooled = tail.ravel()
         rows.append({"label": name, "mean": float(pooled.mean()),

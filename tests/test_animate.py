@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import subprocess
 import sys
 from pathlib import Path
@@ -26,8 +28,17 @@ def run_dir(tmp_path_factory):
 
 
 def evaluate(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "deepcq.evaluate", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
+    """``python -m deepcq.evaluate ARGS``, run in this process (its entry point as a subprocess is
+    tested in tests/test_cli.py): saves a python start-up and torch import per call."""
+    from deepcq.evaluate import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse
+            code = exc.code
+    return subprocess.CompletedProcess(["deepcq.evaluate", *args], code, out.getvalue(), err.getvalue())
 
 
 def test_the_gif_has_one_frame_per_position_of_the_rollout(run_dir, tmp_path):

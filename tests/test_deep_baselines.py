@@ -375,7 +375,7 @@ def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp
     assert reproduce(["methods=gpcq", "games=pursuit1", "trials=2", "jobs=1", f"out={tmp_path / 'tab'}", *small]) == 0
     argv = ["methods=vdn", "games=pursuit1", "trials=2", "jobs=1", "episodes=5", f"out={tmp_path / 'out'}",
             f"docs={tmp_path / 'docs'}", f"tabular_from={tmp_path / 'tab'}", *small[:1], "backend.deep.envs=4",
-            "backend.deep.hidden=[16]", "backend.deep.batch_size=16"]
+            "backend.deep.hidden=[16]", "backend.deep.batch_size=16", "backend.deep.updates_per_batch=1"]
     assert study.main(argv) == 0
     page = (tmp_path / "docs" / "deep_baselines.md").read_text()
     row = next(line for line in page.splitlines() if line.startswith("| pursuit1 | 4 |"))

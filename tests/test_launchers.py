@@ -16,8 +16,8 @@ from deepcq.studies import compare, reproduce
 ROOT = Path(__file__).resolve().parents[1]
 REPRO = ["methods=cq,gpcq", "games=isr", "trials=2", "episodes=30", "prelearn.episodes=200"]
 COMPARE = ["methods=gpcq", "games=isr", "trials=2", "tabular_from=none", "backend.prelearn_mode=fit",
-           "backend.fit_steps=500", "backend.warmup=32", "backend.num_threads=1", "episodes=30",
-           "prelearn.episodes=300", "max_steps=200"]
+           "backend.fit_steps=100", "backend.warmup=32", "backend.num_threads=1", "episodes=20",
+           "prelearn.episodes=100", "max_steps=200"]
 TIMING = ("wall_s", "learn_wall_s", "agent_steps_per_s")
 
 

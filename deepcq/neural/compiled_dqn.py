@@ -253,7 +253,7 @@ def _prelearn_one(nbr, cell_rc, height, width, starts, goals, target, random_pla
     P = w.shape[0]
     wt, m, v, grad = w.copy(), np.zeros(P, np.float32), np.zeros(P, np.float32), np.zeros(P, np.float32)
     work = train_scratch(sizes, feats.shape[1], ip[BATCH])
-    one = train_scratch(sizes, feats.shape[1], 1)
+    one = train_scratch(sizes, feats.shape[1], np.int64(1))
     x1, z1, h1 = one[0], one[1], one[2]
     tgt_tab = np.zeros((feats.shape[0], 4), np.float32)
     if ip[HARD]:
@@ -265,7 +265,7 @@ def _prelearn_one(nbr, cell_rc, height, width, starts, goals, target, random_pla
     scratch_i, scratch_b = np.zeros(1, np.int64), np.zeros((4, 1), np.bool_)
     state = np.zeros(1, np.int64)
     buffer, every, need = ip[BUFFER], ip[TRAIN_EVERY], max(ip[WARMUP], ip[BATCH])
-    step = 0
+    step = np.int64(0)
     seg = 0
     written = 0
     while ep[EP_INDEX] < episodes:

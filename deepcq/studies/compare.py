@@ -86,10 +86,10 @@ def statistics(tab: np.ndarray, mlp: np.ndarray, seed: int = 0) -> tuple[float, 
     """Welch's t-test p-value of the trials' final means (mlp against tabular; the trial is the
     independent unit) and a bootstrap 95 % interval of the ratio of the pooled means, resampling
     trials within each backend."""
-    from scipy import stats
+    from deepcq.significance import welch_p
 
     a, b = tab.mean(axis=1), mlp.mean(axis=1)
-    p = float(stats.ttest_ind(b, a, equal_var=False).pvalue) if len(a) > 1 and len(b) > 1 else float("nan")
+    p = welch_p(a, b)
     rng = np.random.default_rng(seed)
     ia = rng.integers(len(a), size=(BOOTSTRAP, len(a)))
     ib = rng.integers(len(b), size=(BOOTSTRAP, len(b)))

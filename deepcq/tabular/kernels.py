@@ -129,7 +129,7 @@ def prelearn(nbr, cell_rc, height, width, start, goal, target, random_placement,
     """Single-agent Q-learning (docs/behaviour.md 4), recording the last rewards of every (s, a)."""
     _prelearn_loop(nbr, cell_rc, height, width, np.full(1, start, np.int64), np.full(1, goal, np.int64), target,
                    random_placement, rewards, max_steps, episodes, epsilon, alpha, gamma, q, er_buf, er_n, steps_out,
-                   np.empty(1, np.int64), np.empty(1, np.bool_), loop_scratch(1), no_stream())
+                   np.empty(1, np.int64), np.empty(1, np.bool_), loop_scratch(np.int64(1)), no_stream())
 
 
 @njit(cache=True, _nrt=False)
@@ -539,7 +539,7 @@ def cq_run(
     ep, pos, active, prev_s, ret,
     # per-episode outputs
     out_steps, out_truncated, out_collisions, out_returns, out_aug,
-    # step-by-step trace of one episode (trace_ep: its index in this call; None arrays: no trace)
+    # step-by-step trace of one episode (trace_ep: its index in this call; -1 and empty arrays: no trace)
     trace_ep, trace_cells, trace_info, trace_reward,
 ):
     """The CQ family's multi-agent phase (docs/behaviour.md 5), until ``end_episode`` or a table is full;
@@ -581,32 +581,28 @@ def _cq_loop(
         if room != FINISHED:
             return room
         t = ep[EP_T]
-        # (each trace site tests `trace_cells is not None` itself: numba then compiles the untraced
-        # call without them, at the loop's full speed)
-        if trace_cells is not None:
-            if ep[EP_INDEX] == trace_ep:
-                trace_positions(trace_cells, t, pos, tgt)
+        # (untraced calls pass trace_ep -1 and empty arrays: one compiled loop serves both, which halves
+        # its compile time; the test per step is one integer comparison)
+        if ep[EP_INDEX] == trace_ep:
+            trace_positions(trace_cells, t, pos, tgt)
         # 1-2: matches and actions
         for k in range(n):
             if not playing(k, active, acted, n_match, actions):
-                if trace_cells is not None:
-                    if ep[EP_INDEX] == trace_ep:
-                        trace_action(trace_info, t, k, -1, 0, -1, -1)
+                if ep[EP_INDEX] == trace_ep:
+                    trace_action(trace_info, t, k, -1, 0, -1, -1)
                 continue
             m = choose_action(k, s, q, aug_keys, aug_rows, aug_q, aug_state_n, sw_greedy, epsilon, actions, was_greedy,
                               n_match, match_agent, match_row, rng, partner, pos, cell_rc, det_mu, aug_n, w2_keys,
                               w2_rows, w2_buf, w2_n)
-            if trace_cells is not None:
-                if ep[EP_INDEX] == trace_ep:
-                    with_l = match_agent[k, m] if m >= 0 else -1
-                    trace_action(trace_info, t, k, actions[k], n_match[k], with_l, s[with_l] if m >= 0 else -1)
+            if ep[EP_INDEX] == trace_ep:
+                with_l = match_agent[k, m] if m >= 0 else -1
+                trace_action(trace_info, t, k, actions[k], n_match[k], with_l, s[with_l] if m >= 0 else -1)
         done = take_step(nbr, cell_rc, height, width, goals, tgt, rewards, pos, active, actions, new_pos, reward,
                          collided, scratch_i, scratch_b, ep, s_new)
-        if trace_cells is not None:
-            if ep[EP_INDEX] == trace_ep:
-                trace_positions(trace_cells, t + 1, pos, tgt)
-                for k in range(n):
-                    trace_reward[t, k] = reward[k] if acted[k] else 0.0
+        if ep[EP_INDEX] == trace_ep:
+            trace_positions(trace_cells, t + 1, pos, tgt)
+            for k in range(n):
+                trace_reward[t, k] = reward[k] if acted[k] else 0.0
         # 3-6: detection and learning, per agent
         for k in range(n):
             if not acted[k]:

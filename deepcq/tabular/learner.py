@@ -200,7 +200,7 @@ class CQLearner:
         the first of these), that episode is traced step by step into :attr:`trace`, with no change to
         the random draws or the records."""
         game, method, params, st = self.game, self.method, self.params, self.state
-        trace = EpisodeTrace.empty(game.n_agents, game.max_steps) if trace_episode >= 0 else EpisodeTrace(None, None, None)
+        trace = EpisodeTrace.empty(game.n_agents, game.max_steps if trace_episode >= 0 else 0)  # untraced: no rows
         if not self._seeded:
             kernels.seed_rng(self.seed)
             self._seeded = True

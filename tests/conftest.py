@@ -1,7 +1,7 @@
 """The test session's setup, for the two xdist workers of ``make test`` sharing two cores.
 
-* Ctrl-C as Python handles it, in every process and after every test (the Ctrl-C tests send
-  SIGINT to subprocesses, which inherit an ignored or blocked one).
+* Ctrl-C as Python handles it in the controller and the workers (the Ctrl-C tests send SIGINT to
+  subprocesses, which would inherit an ignored or blocked one).
 * One torch (OpenMP) thread per process, workers and the tests' subprocesses alike: torch's default
   of one thread per core makes two busy workers spin against each other, and a small network's step
   then takes many times as long.
@@ -19,21 +19,14 @@ import sys
 import threading
 from pathlib import Path
 
-import pytest
-
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
-
-def _python_ctrl_c() -> None:
-    """Python's own Ctrl-C handling, whatever the shell or a library left: a shell's background job
-    starts with SIGINT ignored, and every subprocess a test starts inherits an ignored or blocked one."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
-
-
-_python_ctrl_c()
+# Python's own Ctrl-C handling, whatever the shell left: a shell's background job starts with SIGINT
+# ignored, and every subprocess a test starts would inherit that
+if threading.current_thread() is threading.main_thread():
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
 
 PACKAGE = Path(__file__).resolve().parents[1] / "deepcq"
 
@@ -48,10 +41,3 @@ def pytest_configure(config):
         last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         print(f"deepcq.warmup failed ({last}); the workers compile on their own", file=sys.stderr)
 
-
-@pytest.fixture(autouse=True)
-def _ctrl_c_restored():
-    """Whatever a test's libraries leave of SIGINT (ignored, blocked) is undone after it, so the
-    Ctrl-C tests do not depend on which tests ran before them in the same worker."""
-    yield
-    _python_ctrl_c()

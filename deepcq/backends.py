@@ -131,21 +131,19 @@ def _mlp_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned):
 
 
 def _mlp_trials(game, method, params, settings, seeds, starts, progress):
-    """The CQ family and the deep family (iql, vdn, qmix) in batches of ``batch_trials`` trials trained
-    together (all of them when not set); the baselines one at a time."""
+    """Every method in batches of ``batch_trials`` trials trained together (all of them when not set):
+    the CQ family, the baselines (independent, JSQ, JSAQ) and the deep family (iql, vdn, qmix)."""
     from deepcq import neural
 
     trials = list(seeds)
-    if not method.prelearns and method.family != "deep":
-        for i in trials:
-            yield i, neural.run_trial(game, method, params, seeds[i], settings, pre=None, progress=progress)
-        return
     size = settings.batch_trials or len(trials)
     for begin in range(0, len(trials), size):
         batch = trials[begin:begin + size]
         batch_seeds = [seeds[i] for i in batch]
         if method.family == "deep":
             results = neural.run_deep_batch(game, method, params, batch_seeds, settings, progress=progress)
+        elif not method.prelearns:
+            results = neural.run_baseline_batch(game, method, params, batch_seeds, settings, progress=progress)
         else:
             if starts.shared is not None:
                 pres, nets = [starts.shared[0]], [starts.shared[1]]

@@ -155,24 +155,31 @@ def test_soft_targets_agree_with_forward(short):
     assert bool(used[0]) and y[0].item() == pytest.approx(-1.0 + _q_k(L, 0, 4).max().item(), abs=1e-4)
 
 
-@pytest.mark.parametrize("name,env", [("gpcqwu", "pursuit"), ("gpcq", "maze"), ("gpcqbd", "maze")])
+@pytest.mark.parametrize("name,env", [("gpcqwu", "pursuit"), ("gpcq", "maze"), ("gpcqbd", "maze"),
+                                      ("independent", "maze"), ("jsq", "coords"), ("jsaq", "pursuit")])
 def test_a_trial_does_not_depend_on_its_batch(name, env, short):
     """Trials trained together keep their own streams, optimiser steps and gradient clipping: each
     trial of a batch of three ends with the records and networks it has when trained alone, and the
-    same batch twice gives the same results."""
-    from deepcq.neural import run_batch
+    same batch twice gives the same results (the CQ family and the baselines)."""
+    from deepcq.neural import run_baseline_batch, run_batch
 
     game, params, pre = short
     if env == "pursuit":
         game = pursuit_game(3, max_steps=150)
         pre = prelearn(game, params.prelearn, 0)
-    cfg = MLPConfig(**FAST, **(dict(prelearn_mode="fit", fit_steps=600) if env == "maze" else {}))
-    nets = prelearned_nets(game, params, cfg, 0, pre)
-    together = dict(run_batch(game, get_method(name), params, [4, 5, 6], cfg, [pre], [nets], episodes=15))
-    again = dict(run_batch(game, get_method(name), params, [4, 5, 6], cfg, [pre], [nets], episodes=15))
+    method = get_method(name)
+    cfg = MLPConfig(**FAST, **(dict(prelearn_mode="fit", fit_steps=600) if env == "maze" and method.prelearns else {}),
+                    **(dict(features="coords") if env == "coords" else {}))
+    if method.prelearns:
+        nets = prelearned_nets(game, params, cfg, 0, pre)
+        run = lambda seeds: run_batch(game, method, params, seeds, cfg, [pre], [nets], episodes=15)
+    else:
+        run = lambda seeds: run_baseline_batch(game, method, params, seeds, cfg, episodes=15)
+    together = dict(run([4, 5, 6]))
+    again = dict(run([4, 5, 6]))
     leaves = torch.utils._pytree.tree_leaves
     for b, seed in enumerate((4, 5, 6)):
-        [(_, alone)] = list(run_batch(game, get_method(name), params, [seed], cfg, [pre], [nets], episodes=15))
+        [(_, alone)] = list(run([seed]))
         for other in (alone, again[b]):
             for f in ("steps", "truncated", "collisions", "returns", "augmented"):
                 assert np.array_equal(getattr(together[b], f), getattr(other, f)), (seed, f)
@@ -420,3 +427,29 @@ def test_row_adam_equals_sparse_adam_bit_for_bit():
     state = sparse_adam.state[theirs]
     assert torch.equal(ours, theirs.data)
     assert torch.equal(row_adam.exp_avg, state["exp_avg"]) and torch.equal(row_adam.exp_avg_sq, state["exp_avg_sq"])
+
+
+@pytest.mark.parametrize("name,features", [("independent", "coords"), ("jsq", "onehot"), ("jsq", "coords"),
+                                           ("jsaq", "onehot")])
+def test_the_baselines_act_on_the_values_of_their_torch_networks(name, features, short):
+    """The compiled loop's forward pass of a baseline's network (one input block per agent for JSQ and
+    JSAQ) gives the values of the torch forward, at every joint state tried."""
+    from deepcq.neural import kernels
+    from deepcq.neural.batched_dqn import MODES, BatchedDQN
+
+    game, params, _ = short
+    cfg = MLPConfig(**FAST, features=features, zero_head=False)
+    L = BatchedDQN(game, MODES[name], cfg, params.gamma, params.epsilon, [3, 4], torch.device("cpu"))
+    rng = np.random.default_rng(0)
+    states = torch.as_tensor(rng.integers(0, game.n_states, (L.G, 7, L.blocks)))
+    with torch.no_grad():
+        want = L.net.forward(L._first(L.net, states)).numpy()
+    h = np.empty(64, np.float32), np.empty(64, np.float32)
+    for g in range(L.G):
+        for m in range(7):
+            out = np.empty(want.shape[2], np.float32)
+            s = states[g, m].numpy().astype(np.int64)
+            agent = g % L.T if L.mode == 0 else -1
+            kernels._blocks_value(L.h_w, L.net.numba_sizes, g, L.net.act_code, L.onehot, L.own_np, agent, s,
+                                  game.n_states, *h, out)
+            np.testing.assert_allclose(out, want[g, m], rtol=1e-5, atol=1e-6)

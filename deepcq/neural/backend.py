@@ -21,7 +21,7 @@ from deepcq.prelearning import game_digest, warn_damaged_cache
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular.learner import prelearn
 
-__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_deep_batch", "build_cq", "build_batch", "prelearned_nets",
+__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq", "build_batch", "prelearned_nets",
            "cached_prelearned_nets"]
 
 
@@ -130,6 +130,19 @@ def run_batch(game: Game, method: Method, params: Params, seeds: list[int], conf
         yield b, result
 
 
+def run_baseline_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
+                       episodes: int | None = None, progress=None):
+    """The trials ``seeds`` of a baseline (independent, JSQ, JSAQ) trained together; yields
+    ``(i, TrialResult)`` as trial ``seeds[i]`` finishes (:class:`deepcq.neural.batched_dqn.BatchedDQN`)."""
+    from deepcq.neural.batched_dqn import MODES, BatchedDQN
+    from deepcq.neural.learner import setup_torch
+
+    episodes = params.budget(method.family) if episodes is None else episodes
+    device = setup_torch(config, seeds[0])
+    learner = BatchedDQN(game, MODES[method.family], config, params.gamma, params.epsilon, seeds, device)
+    yield from learner.train(episodes, progress=progress)
+
+
 def run_deep_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
                    episodes: int | None = None, progress=None):
     """The trials ``seeds`` of a deep method (iql, vdn, qmix) trained together; yields ``(i, TrialResult)``
@@ -155,10 +168,6 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
     """One trial of any method with the mlp backend (docs/behaviour.md 4-5 with networks); CQ-family
     methods take their prelearned ``Q_k`` from ``nets`` when given (see :func:`build_cq`); the deep
     family trains on the native TorchRL env (:func:`run_deep_batch`, a batch of one)."""
-    from deepcq.neural import kernels
-    from deepcq.neural.learner import DQN, setup_torch
-    from deepcq.neural.nets import features
-
     config = MLPConfig() if config is None else config
     episodes = params.budget(method.family) if episodes is None else episodes
     t0 = time.perf_counter()
@@ -170,14 +179,6 @@ def run_trial(game: Game, method: Method, params: Params, seed: int, config: MLP
     if method.family == "deep":
         [(_, result)] = run_deep_batch(game, method, params, [seed], config, episodes, progress)
         return result
-    device = setup_torch(config, seed)
-    kernels.seed_rng(seed)
-    own, _ = features(game, config.features, device)
-    mode = {"independent": 0, "jsq": 1, "jsaq": 2}[method.family]
-    dqn = DQN(game, mode, config, params.gamma, params.epsilon, device, own)
-    out = dqn.run(episodes, progress=progress)
-    n = game.n_agents
-    tables = {"nets": [{k: v.detach().cpu().clone() for k, v in m.state_dict().items()} for m in dqn.nets]}
-    if not dqn.lazy:
-        tables["q"] = torch.from_numpy(dqn.q.copy())
-    return TrialResult(*out[:4], np.zeros((episodes, n), np.int64), tables=tables, wall_s=time.perf_counter() - t0)
+    [(_, result)] = list(run_baseline_batch(game, method, params, [seed], config, episodes, progress))
+    result.wall_s = time.perf_counter() - t0
+    return result

@@ -13,9 +13,6 @@ its batch.
 
 from __future__ import annotations
 
-import time
-from collections import defaultdict
-
 import numpy as np
 import torch
 
@@ -27,9 +24,9 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import compiled_features
 from deepcq.neural.row_adam import RowAdam
 from deepcq.neural.stacked import Stacked
-from deepcq.neural.subnormals import flushing_subnormals
+from deepcq.neural.trial_batch import TrialBatch, clip_per_trial, select_networks
 from deepcq.params import Params
-from deepcq.results import Prelearned, TrialResult
+from deepcq.results import Prelearned
 from deepcq.streams import seeded
 from deepcq.tabular import sparse
 from deepcq.tabular.learner import detector_inputs
@@ -41,11 +38,10 @@ PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "a
 PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
                "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
 PAIR_ROWS = 1024  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
-DROP_SHARE = 4  # finished trials leave the batch once they are a quarter of it (copying the rest costs time)
 GO = 5  # status of a trial that is to run its segment
 
 
-class BatchedCQ:
+class BatchedCQ(TrialBatch):
     """The multi-agent phase of a CQ-family method for the trials ``seeds`` (one prelearned
     ``Prelearned`` and ``PrelearnedNets`` per trial, or one shared by all)."""
 
@@ -254,14 +250,7 @@ class BatchedCQ:
         for name in PER_NETWORK:
             setattr(self, name, getattr(self, name)[kg])
         kg_t = torch.as_tensor(kg, device=self.device)
-        moved = {}
-        for net in (self.qn, self.trunk, self.trunk_tgt, self.q_tgt):
-            if net is not None:
-                moved.update(net.select(kg_t))
-        for group in self.opt.param_groups:
-            group["params"] = [moved[p] for p in group["params"]]
-        self.opt.state = defaultdict(dict, {moved[p]: {k: (v[kg_t] if v.dim() and v.shape[0] == self.G else v)
-                                                       for k, v in st.items()} for p, st in self.opt.state.items()})
+        select_networks([self.qn, self.trunk, self.trunk_tgt, self.q_tgt], self.opt, kg_t, self.G)
         self.q_tgt_tab = self.q_tgt_tab[kg_t]
         kb_t = torch.as_tensor(kb, device=self.device)
         old_b = self.B
@@ -366,7 +355,7 @@ class BatchedCQ:
             off.requires_grad_(True)
         q = self._trunk(sk, sl) + off
         err = (q.gather(2, a.unsqueeze(2)).squeeze(2) - y)
-        sse = _loss(cfg, err).sum(1) * valid
+        sse = td_loss(cfg, err).sum(1) * valid
         count = valid * M
         if self.wu:
             kernels.sample(self.rng, n, max(cfg.warmup, M - self.n_pre), self.rep_own, self.rep_own_n, self.pre,
@@ -382,7 +371,7 @@ class BatchedCQ:
                     nxt_own = self.q_tgt.forward(self._first(self.q_tgt, [s2o]))
                 y_own = r_own + gamma * (1.0 - term_own) * nxt_own.max(dim=2).values
             pred = self.qn.forward(self._first(self.qn, [s])).gather(2, a_own.unsqueeze(2)).squeeze(2)
-            sse = sse + _loss(cfg, pred - y_own).sum(1) * valid_own
+            sse = sse + td_loss(cfg, pred - y_own).sum(1) * valid_own
             count = count + valid_own * M
         per_trial = sse.view(B, n).sum(1) / count.view(B, n).sum(1).clamp(min=1.0)
         self.opt.zero_grad(set_to_none=True)
@@ -405,17 +394,8 @@ class BatchedCQ:
         summed.index_add_(0, inverse, per_sample.view(-1, 4))
         return unique, summed
 
-    @torch.no_grad()
     def _clip(self, max_norm: float) -> None:
-        """Each trial's dense gradients scaled to norm at most ``max_norm`` (``clip_grad_norm_``'s rule, per trial)."""
-        grads = self.trunk.grads() + (self.qn.grads() if self.wu else [])
-        # squared norms as per-network dot products (one gemm per network: the same arithmetic whatever
-        # the number of networks, where a row reduction's vectorisation depends on the tensor's shape)
-        flat = [g.view(self.G, 1, -1) for g in grads]
-        sq = sum(torch.bmm(v, v.transpose(1, 2)).view(self.G) for v in flat).view(self.B, self.n)
-        norm = sum(sq.unbind(1)).sqrt()
-        scale = (max_norm / (norm + 1e-6)).clamp(max=1.0).repeat_interleave(self.n)
-        torch._foreach_mul_(grads, [scale.view(-1, *(1,) * (g.dim() - 1)) for g in grads])
+        clip_per_trial(self.trunk.grads() + (self.qn.grads() if self.wu else []), self.B, self.n, max_norm)
 
     @property
     def hard(self) -> bool:
@@ -439,42 +419,6 @@ class BatchedCQ:
                                self.own_np, self.other_np, self.S, self.h_off_tgt, self.aug_meta, self.aug_used,
                                self.h_aug_tgt)
         self._push()
-
-    # -- the whole phase ------------------------------------------------------------------------
-    def train(self, episodes: int, progress=None):
-        """Run every trial for ``episodes`` episodes; yields ``(b, TrialResult)`` as each trial finishes
-        (its ``wall_s``: the batch's wall time since the previous trial finished, so that the trials of
-        a batch add up to its wall time)."""
-        B, n = self.B, self.n
-        out = (np.zeros((B, episodes), np.int64), np.zeros((B, episodes), np.bool_), np.zeros((B, episodes), np.int64),
-               np.zeros((B, episodes, n)), np.zeros((B, episodes, n), np.int64))
-        self.ep[:, kernels.EP_INDEX] = 0
-        reported = 0
-        finished = np.zeros(B, np.bool_)  # reported, still in the batch
-        t_last = time.perf_counter()
-        while True:
-            with flushing_subnormals():  # per round: the caller's code between yields runs unflushed
-                self.act(episodes, out)
-                for _ in range(self.cfg.updates_per_train):
-                    self.train_step()
-            idx = self.ep[:, kernels.EP_INDEX]
-            if progress is not None and idx.sum() > reported:
-                progress(int(idx.sum() - reported))
-            reported = int(idx.sum())
-            done = idx >= episodes
-            for b in np.flatnonzero(done & ~finished):
-                now = time.perf_counter()
-                yield int(self.trial_ids[b]), TrialResult(*(o[b].copy() for o in out), tables=self.tables(b),
-                                                          wall_s=now - t_last)
-                t_last = now
-            if done.all():  # the learner keeps the last trials' state (for inspection)
-                return
-            finished |= done & ~finished
-            if finished.sum() >= max(1, self.B // DROP_SHARE):  # a quarter of the batch: stop computing them
-                out = tuple(o[~finished] for o in out)
-                reported -= int(idx[finished].sum())
-                self.drop(~finished)
-                finished = np.zeros(self.B, np.bool_)
 
     # -- one trial's view (tests, tools, checkpoints) --------------------------------------------
     def aug_row(self, k: int, s_k: int, s_l: int, b: int = 0) -> int:
@@ -543,7 +487,7 @@ class BatchedCQ:
                              self.own_np, k, states, out[k])
 
 
-def _loss(cfg: MLPConfig, err: torch.Tensor) -> torch.Tensor:
+def td_loss(cfg: MLPConfig, err: torch.Tensor) -> torch.Tensor:
     """Per-sample loss of TD errors ``err``: squared, or Huber (``smooth_l1`` with beta 1)."""
     if cfg.loss == "huber":
         a = err.abs()

@@ -23,11 +23,11 @@ from numba import njit
 
 from deepcq import numba_cache
 from deepcq.envs.dynamics import joint_step_into, local_state
-from deepcq.streams import no_stream
+from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
 from deepcq.tabular.kernels import (EP_COLLISIONS, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
                                     NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, baseline_actions, begin_episode,
-                                    close_step, find_matches, finish_episode, joint_code, loop_scratch, observe,
+                                    close_step, find_matches, finish_episode, greedy, joint_code, loop_scratch, observe,
                                     open_step, pick_action, playing, rand_int, row_max, seed_rng, take_step)
 
 __all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
@@ -41,6 +41,9 @@ EP_SIZE = 7
 #: columns of a recorded augmented transition and of a ``Q_k`` transition
 AUG_COLS = ("s", "sl", "a", "r", "s2", "sl2", "terminal", "row")
 OWN_COLS = ("s", "a", "r", "s2", "terminal")
+#: columns of a baseline transition: the local states of its input blocks (one, or every agent's),
+#: the action (JSAQ: joint), the reward (JSAQ: the agents' mean), the next states, terminal
+BASE_COLS = ("s...", "a", "r", "s2...", "terminal")
 RELU, TANH, ELU = 0, 1, 2
 
 
@@ -65,44 +68,52 @@ def mlp_value(w, sizes, g, act, onehot, i0, i1, f0, f1, h, h2, out):
     otherwise the feature vectors ``f0`` and ``f1`` concatenated (``f1`` may be empty).  ``h``,
     ``h2``: scratch of the widest layer."""
     G = sizes[0]
-    n_layers = sizes.shape[0] - 2
-    off = 0
-    for layer in range(n_layers):
+    n_in, n_out = sizes[1], sizes[2]
+    wo = g * n_in * n_out
+    bo = G * n_in * n_out + g * n_out
+    for j in range(n_out):
+        h[j] = w[bo + j]
+    if onehot:
+        r0 = wo + i0 * n_out
+        for j in range(n_out):
+            h[j] += w[r0 + j]
+        if i1 >= 0:
+            r1 = wo + i1 * n_out
+            for j in range(n_out):
+                h[j] += w[r1 + j]
+    else:
+        for i in range(f0.shape[0]):
+            x = np.float32(f0[i])
+            r = wo + i * n_out
+            for j in range(n_out):
+                h[j] += x * w[r + j]
+        for i in range(f1.shape[0]):
+            x = np.float32(f1[i])
+            r = wo + (f0.shape[0] + i) * n_out
+            for j in range(n_out):
+                h[j] += x * w[r + j]
+    off = G * (n_in * n_out + n_out)
+    _upper_layers(w, sizes, g, act, off, h, h2, out)
+
+
+@njit(cache=True, inline="always")
+def _upper_layers(w, sizes, g, act, off, h, h2, out):
+    """Layers 2.. of network ``g`` (the first of them at flat offset ``off``) on the first layer's
+    pre-activation in ``h``; ``out[:]`` = the last layer's values."""
+    G = sizes[0]
+    for layer in range(1, sizes.shape[0] - 2):
         n_in, n_out = sizes[layer + 1], sizes[layer + 2]
         wo = off + g * n_in * n_out
         bo = off + G * n_in * n_out + g * n_out
-        if layer == 0:
+        for j in range(n_out):
+            h2[j] = w[bo + j]
+        for i in range(n_in):
+            x = _activate(h[i], act)
+            r = wo + i * n_out
             for j in range(n_out):
-                h[j] = w[bo + j]
-            if onehot:
-                r0 = wo + i0 * n_out
-                for j in range(n_out):
-                    h[j] += w[r0 + j]
-                if i1 >= 0:
-                    r1 = wo + i1 * n_out
-                    for j in range(n_out):
-                        h[j] += w[r1 + j]
-            else:
-                for i in range(f0.shape[0]):
-                    x = np.float32(f0[i])
-                    r = wo + i * n_out
-                    for j in range(n_out):
-                        h[j] += x * w[r + j]
-                for i in range(f1.shape[0]):
-                    x = np.float32(f1[i])
-                    r = wo + (f0.shape[0] + i) * n_out
-                    for j in range(n_out):
-                        h[j] += x * w[r + j]
-        else:
-            for j in range(n_out):
-                h2[j] = w[bo + j]
-            for i in range(n_in):
-                x = _activate(h[i], act)
-                r = wo + i * n_out
-                for j in range(n_out):
-                    h2[j] += x * w[r + j]
-            for j in range(n_out):
-                h[j] = h2[j]
+                h2[j] += x * w[r + j]
+        for j in range(n_out):
+            h[j] = h2[j]
         off += G * (n_in * n_out + n_out)
     for j in range(out.shape[0]):
         out[j] = h[j]
@@ -516,5 +527,163 @@ def _base_segment_loop(
         finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
     return FINISHED
 
+
+
+# ---------------------------------------------------------------------------------------------
+# the baselines with networks: a segment of every trial of a batch
+
+
+@njit(cache=True, inline="always")
+def _blocks_value(w, sizes, g, act, onehot, own, agent, states, n_states, h, h2, out):
+    """``out[:] = net_g(x)`` for an input of one block per local state ``states[i]``: one-hot at row
+    ``i * n_states + states[i]``, or the features ``own[agent, states[0]]`` (``agent`` >= 0, one block)
+    or ``own[i, states[i]]`` (``agent`` -1) concatenated.  The arithmetic of the torch forward."""
+    G = sizes[0]
+    n_in, n_out = sizes[1], sizes[2]
+    wo = g * n_in * n_out
+    for j in range(n_out):
+        h[j] = w[G * n_in * n_out + g * n_out + j]
+    F = own.shape[2]
+    for blk in range(states.shape[0]):
+        if onehot:
+            r = wo + (blk * n_states + states[blk]) * n_out
+            for j in range(n_out):
+                h[j] += w[r + j]
+            continue
+        f = own[agent if agent >= 0 else blk, states[blk]]
+        for i in range(F):
+            x = np.float32(f[i])
+            r = wo + (blk * F + i) * n_out
+            for j in range(n_out):
+                h[j] += x * w[r + j]
+    _upper_layers(w, sizes, g, act, G * (n_in * n_out + n_out), h, h2, out)
+
+
+@njit(cache=True)
+def base_segments(
+    nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+    mode, epsilon, end_episode, step_budget, act, onehot, own, w, sizes,
+    rep, rep_n, ep, pos, active, ret, rng, status,
+    out_steps, out_truncated, out_collisions, out_returns,
+):
+    """Up to ``step_budget`` joint steps of every trial ``b`` of independent (``mode`` 0), JSQ (1) or
+    JSAQ (2) DQN whose ``status[b]`` is not FINISHED; ``status[b]`` becomes SEGMENT or FINISHED.
+    Greedy actions come from the networks' current weights ``w`` (network ``b * T + t``: table ``t``
+    of trial ``b``, ``T`` the agents, or 1 for JSAQ), evaluated only where a greedy choice needs them;
+    each trial draws from its own stream ``rng[b]``.  Transitions go to the networks' ring buffers
+    ``rep`` (:data:`BASE_COLS`)."""
+    h, h2, _ = forward_scratch(sizes, sizes)
+    v = np.empty(sizes[sizes.shape[0] - 1], np.float32)
+    n = pos.shape[1]
+    T = 1 if mode == 2 else n
+    scratch = loop_scratch(n)
+    for b in range(pos.shape[0]):
+        if status[b] == FINISHED or status[b] == SEGMENT:
+            continue
+        status[b] = _base_batch_loop(
+            nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+            mode, epsilon, end_episode, step_budget, act, onehot, own, w, sizes, b * T,
+            rep[b * T: (b + 1) * T], rep_n[b * T: (b + 1) * T], ep[b], pos[b], active[b], ret[b], rng[b],
+            out_steps[b], out_truncated[b], out_collisions[b], out_returns[b], scratch, h, h2, v,
+        )
+
+
+@njit(cache=True, inline="always")
+def _base_record(rep, rep_n, blocks, s, a, r, s2, terminal):
+    """Append ``s[blocks], a, r, s2[blocks], terminal`` to a ring buffer."""
+    i = rep_n[0] % rep.shape[0]
+    rep_n[0] += 1
+    nb = blocks.shape[0]
+    for j in range(nb):
+        rep[i, j] = s[blocks[j]]
+        rep[i, nb + 2 + j] = s2[blocks[j]]
+    rep[i, nb] = a
+    rep[i, nb + 1] = r
+    rep[i, 2 * nb + 2] = terminal
+
+
+@njit(cache=True, _nrt=False)
+def _base_batch_loop(
+        nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
+        mode, epsilon, end_episode, step_budget, act, onehot, own, w, sizes, g0,
+        rep, rep_n, ep, pos, active, ret, rng, out_steps, out_truncated, out_collisions, out_returns, scratch,
+        h, h2, v,
+):
+    n = pos.shape[0]
+    n_states = own.shape[1]
+    s, s_old, actions, acted, _, new_pos, reward, collided, scratch_i, scratch_b, _, _, _, every = scratch
+    for i in range(n):
+        every[i] = i
+    v4 = v[:4]
+    while ep[EP_INDEX] < end_episode:
+        if ep[EP_SEG] >= step_budget:
+            return SEGMENT
+        begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
+        tgt = ep[EP_TARGET]
+        for i in range(n):
+            s_old[i] = local_state(cell_rc, height, width, pos[i], tgt)
+        ja = -1
+        if mode == 2:  # one joint action of the joint state, as baseline_actions draws it
+            if uniform(rng) < epsilon:
+                ja = rand_int(v.shape[0], rng)
+            else:
+                _blocks_value(w, sizes, g0, act, onehot, own, -1, s_old, n_states, h, h2, v)
+                ja = greedy(v)
+            rest = ja
+            for i in range(n):
+                actions[i] = rest % 4
+                rest //= 4
+        else:
+            for k in range(n):
+                if uniform(rng) < epsilon:
+                    actions[k] = rand_int(4, rng)
+                    continue
+                if mode == 0:
+                    _blocks_value(w, sizes, g0 + k, act, onehot, own, k, s_old[k:k + 1], n_states, h, h2, v4)
+                else:
+                    _blocks_value(w, sizes, g0 + k, act, onehot, own, -1, s_old, n_states, h, h2, v4)
+                actions[k] = greedy(v4)
+        for i in range(n):
+            acted[i] = active[i]
+        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                               scratch_i, scratch_b)
+        ep[EP_T] += 1
+        ep[EP_SEG] += 1
+        for i in range(n):
+            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+            if collided[i]:
+                ep[EP_COLLISIONS] += 1
+            ret[i] += reward[i]
+        if mode == 2:
+            r = 0.0
+            for i in range(n):
+                r += reward[i]
+            _base_record(rep[0], rep_n[0:1], every, s_old, ja, r / n, s, 1.0 if done else 0.0)
+        else:
+            for k in range(n):
+                if acted[k]:
+                    _base_record(rep[k], rep_n[k:k + 1], every[k:k + 1] if mode == 0 else every, s_old, actions[k],
+                                 reward[k], s, 1.0 if (done or not active[k]) else 0.0)
+        finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
+    return FINISHED
+
+
+@njit(cache=True)
+def sample_rows(rng, per_trial, need, rep, rep_n, out, valid):
+    """``out[g]``: ``out.shape[1]`` rows drawn uniformly, with replacement, from network ``g``'s ring
+    buffer with the stream of its trial ``g // per_trial``, once the buffer holds ``need`` rows
+    (``valid[g]``; otherwise zeros, which the caller weights 0)."""
+    G, M, C = out.shape
+    for g in range(G):
+        size = min(rep_n[g], rep.shape[1])
+        valid[g] = rep_n[g] >= need
+        for m in range(M):
+            if valid[g]:
+                src = rep[g, rand_int(size, rng[g // per_trial])]
+                for c in range(C):
+                    out[g, m, c] = src[c]
+            else:
+                for c in range(C):
+                    out[g, m, c] = 0.0
 
 numba_cache.restore(_previous_cache)

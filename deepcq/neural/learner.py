@@ -1,8 +1,10 @@
-"""DQN learners of the mlp backend, one trial at a time: prelearning and the three baselines.
+"""The torch prelearning engine (``backend.prelearn_engine=torch``): DQN of each agent's ``Q_k`` in its
+single-agent game, one network at a time, and the replay and target pieces it is made of.
 
 Acting runs in :func:`deepcq.neural.kernels.base_segment` on cached network values; this module
-trains the networks from replay between those segments and refreshes the caches.  The CQ family's
-multi-agent phase is :mod:`deepcq.neural.batched`.
+trains the network from replay between those segments and refreshes the cache.  The default
+engine is :mod:`deepcq.neural.compiled_dqn`; the multi-agent phases are :mod:`deepcq.neural.batched`
+(the CQ family) and :mod:`deepcq.neural.batched_dqn` (the baselines).
 """
 
 from __future__ import annotations
@@ -22,9 +24,6 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import make_mlp
 from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.params import Params
-
-CACHE_LIMIT_BYTES = 2 * 2**30
-
 
 def setup_torch(cfg: MLPConfig, seed: int) -> torch.device:
     if cfg.num_threads > 0:
@@ -126,30 +125,23 @@ def _game_args(game: Game):
 
 
 # ---------------------------------------------------------------------------------------------
-# DQN: prelearning (one agent), independent, JSQ, JSAQ
+# DQN of one agent in its single-agent game: the torch prelearning engine
 
 
 class DQN:
-    """DQN acting through :func:`kernels.base_segment`; ``mode`` 0 independent, 1 JSQ, 2 JSAQ."""
+    """DQN of the one agent of a single-agent game, acting through :func:`kernels.base_segment` (mode 0)
+    on a cache of its network's values at every local state (filled on demand above ``lazy_cache_above``
+    states).  ``own[agents[0]]`` is its feature table."""
 
-    def __init__(self, game: Game, mode: int, cfg: MLPConfig, gamma: float, epsilon: float, device,
-                 own: torch.Tensor, agents: list[int] | None = None, nets: list[nn.Module] | None = None):
-        self.game, self.mode, self.cfg, self.gamma, self.epsilon, self.device = game, mode, cfg, gamma, epsilon, device
-        n = game.n_agents
-        self.n = n
-        self.own = own  # [n_feature_agents, S, F]: agents[i] picks agent i's feature table
-        self.agents = list(range(n)) if agents is None else agents
+    def __init__(self, game: Game, cfg: MLPConfig, gamma: float, epsilon: float, device, own: torch.Tensor,
+                 agents: list[int]):
+        if game.n_agents != 1:
+            raise ValueError(f"DQN prelearning is single-agent; {game.name} has {game.n_agents} agents")
+        self.game, self.cfg, self.gamma, self.epsilon, self.device = game, cfg, gamma, epsilon, device
+        self.own, self.agents = own, agents
         S = game.n_states
-        self.base = S
-        self.n_codes = S if mode == 0 else S**n
-        n_tables = 1 if mode == 2 else n
-        n_out = 4**n if mode == 2 else 4
-        f = own.shape[2] * (1 if mode == 0 else n)
-        need = n_tables * self.n_codes * n_out * 4
-        if need > CACHE_LIMIT_BYTES:
-            raise MemoryError(f"mlp value cache of {game.name} (mode {mode}) needs {need / 2**30:.2f} GiB, over "
-                              f"{CACHE_LIMIT_BYTES / 2**30:.0f} GiB")
-        self.nets = nn.ModuleList(nets if nets is not None else [make_mlp(f, n_out, cfg, device) for _ in range(n_tables)])
+        self.n_codes = S
+        self.nets = nn.ModuleList([make_mlp(own.shape[2], 4, cfg, device)])
         self.targets = copy.deepcopy(self.nets)
         for p in self.targets.parameters():
             p.requires_grad_(False)
@@ -157,20 +149,20 @@ class DQN:
         self.opt = torch.optim.Adam(params, lr=cfg.lr, fused=True)
         self.sync = TargetSync(cfg, params, list(self.targets.parameters()))
         self.replay = Replay(cfg, device)
-        self.q = np.zeros((n_tables, self.n_codes, n_out), np.float32)
-        self.valid = np.zeros(self.n_codes, np.bool_)
-        self.lazy = self.n_codes > cfg.lazy_cache_above
-        self.missing = np.zeros(n, np.int64)
+        self.q = np.zeros((1, S, 4), np.float32)
+        self.valid = np.zeros(S, np.bool_)
+        self.lazy = S > cfg.lazy_cache_above
+        self.missing = np.zeros(1, np.int64)
         self.n_missing = np.zeros(1, np.int64)
         self.ep = np.zeros(kernels.EP_SIZE, np.int64)
-        self.pos = np.zeros(n, np.int64)
-        self.active = np.zeros(n, np.bool_)
-        self.ret = np.zeros(n)
-        self.tr = np.zeros((cfg.train_every * n + n, 6))
+        self.pos = np.zeros(1, np.int64)
+        self.active = np.zeros(1, np.bool_)
+        self.ret = np.zeros(1)
+        self.tr = np.zeros((cfg.train_every + 1, 6))
         self.n_tr = np.zeros(1, np.int64)
         self.train_steps = 0
-        # with hard updates the target networks are constant between copies: their values at every
-        # code are tabulated at each copy and TD targets are looked up (same numbers, no forward pass)
+        # with hard updates the target network is constant between copies: its values at every state
+        # are tabulated at each copy and TD targets are looked up (same numbers, no forward pass)
         self.target_table = None
         self.refresh(None)
         self.tabulate_targets()
@@ -179,46 +171,36 @@ class DQN:
     def tabulate_targets(self) -> None:
         if self.sync.hard and not self.lazy:
             ct = torch.arange(self.n_codes, device=self.device)
-            self.target_table = torch.stack([net(self.feats(t, ct)) for t, net in enumerate(self.targets)])
+            self.target_table = self.targets[0](self.feats(ct))
 
-    def feats(self, t: int, codes: torch.Tensor) -> torch.Tensor:
-        """Input features of table ``t`` at integer ``codes``."""
-        if self.mode == 0:
-            return self.own[self.agents[t]][codes]
-        parts = []
-        for i in range(self.n):
-            parts.append(self.own[self.agents[i]][(codes // self.base**i) % self.base])
-        return torch.cat(parts, dim=-1)
+    def feats(self, codes: torch.Tensor) -> torch.Tensor:
+        """Input features at the local states ``codes``."""
+        return self.own[self.agents[0]][codes]
 
     @torch.no_grad()
     def refresh(self, codes) -> None:
-        """Recompute cached values: every code (small caches) or only ``codes`` (lazy caches)."""
+        """Recompute cached values: every state (small caches) or only ``codes`` (lazy caches)."""
         if codes is None:
             if self.lazy:
                 self.valid[:] = False
                 return
             codes = np.arange(self.n_codes)
         ct = torch.as_tensor(codes, device=self.device)
-        for t, net in enumerate(self.nets):
-            self.q[t, codes] = net(self.feats(t, ct)).cpu().numpy()
+        self.q[0, codes] = self.nets[0](self.feats(ct)).cpu().numpy()
         self.valid[codes] = True
 
     def train_step(self) -> None:
         b = self.replay.sample()
-        agent, code, a, r, code2, term = b.unbind(1)
+        _, code, a, r, code2, term = b.unbind(1)
         code, code2, a = code.long(), code2.long(), a.long()
-        loss = 0.0
-        for t in range(len(self.nets)):
-            m = agent == t if len(self.nets) > 1 else slice(None)
-            with torch.no_grad():
-                if self.target_table is not None:
-                    nxt = self.target_table[t, code2[m]].max(dim=1).values
-                else:
-                    nxt = self.targets[t](self.feats(t, code2[m])).max(dim=1).values
-                y = (r[m] + self.gamma * (1.0 - term[m]) * nxt.double()).float()
-            pred = self.nets[t](self.feats(t, code[m])).gather(1, a[m, None])[:, 0]
-            loss = loss + _loss(self.cfg, pred, y)
-        loss = loss / len(b)
+        with torch.no_grad():
+            if self.target_table is not None:
+                nxt = self.target_table[code2].max(dim=1).values
+            else:
+                nxt = self.targets[0](self.feats(code2)).max(dim=1).values
+            y = (r + self.gamma * (1.0 - term) * nxt.double()).float()
+        pred = self.nets[0](self.feats(code)).gather(1, a[:, None])[:, 0]
+        loss = _loss(self.cfg, pred, y) / len(b)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if self.cfg.grad_clip > 0:
@@ -233,7 +215,7 @@ class DQN:
             return self._run(episodes, progress)
 
     def _run(self, episodes: int, progress) -> tuple:
-        out = _outputs(episodes, self.n)
+        out = _outputs(episodes, 1)
         game_args = _game_args(self.game)
         self.ep[kernels.EP_INDEX] = 0
         self.ep[kernels.EP_RUNNING] = 0
@@ -243,8 +225,8 @@ class DQN:
             self.ep[kernels.EP_SEG] = 0
             self.n_tr[0] = 0
             while True:
-                status = kernels.base_segment(*game_args, self.mode, self.epsilon, episodes, cfg.train_every,
-                                              self.base, self.q, self.valid, self.missing, self.n_missing, self.ep,
+                status = kernels.base_segment(*game_args, 0, self.epsilon, episodes, cfg.train_every,
+                                              self.n_codes, self.q, self.valid, self.missing, self.n_missing, self.ep,
                                               self.pos, self.active, self.ret, self.tr, self.n_tr, *out[:4])
                 if status != kernels.NEED_VALUES:
                     break
@@ -274,7 +256,7 @@ def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch
     pcfg = dataclasses.replace(cfg, train_every=cfg.prelearn_train_every)
     for k in runs:
         single = game.single_agent(k)
-        dqn = DQN(single, 0, pcfg, p.gamma, p.epsilon, device, own, agents=[k])
+        dqn = DQN(single, pcfg, p.gamma, p.epsilon, device, own, agents=[k])
         out = dqn.run(episodes) if episodes > 0 else _outputs(0, 1)
         nets.append(dqn.nets[0])
         steps.append(out[0])

@@ -26,7 +26,7 @@ the two side by side with the speed-up, measured on those same episodes.
 
 Each backend of :data:`deepcq.backends.BACKENDS` has its benchmark in :data:`BENCHMARKS`
 (``name -> fn(games, methods, options) -> records``; a new backend adds one there):
-``tabular`` and ``mlp`` (CQ family: ``--mlp-trials`` trials batched, ``trials`` in its records).
+``tabular`` and ``mlp`` (``--mlp-trials`` trials batched, ``trials`` in its records).
 """
 
 from __future__ import annotations
@@ -217,12 +217,12 @@ WARMUP_EPISODES = 5  # untimed episodes before each mlp measurement
 
 
 def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespace) -> list[dict]:
-    """The neural backend on one thread: the CQ family's multi-agent phase with ``--mlp-trials`` trials
-    batched (aggregate agent-steps of all trials over the batch's wall time), the baselines one trial,
-    and neural prelearning (DQN, once per game, timed apart)."""
+    """The neural backend on one thread: the multi-agent phase with ``--mlp-trials`` trials batched
+    (aggregate agent-steps of all trials over the batch's wall time), for the CQ family and the
+    baselines alike, and neural prelearning (DQN, once per game, timed apart)."""
     import torch
 
-    from deepcq.neural import MLPConfig, prelearned_nets, run_batch, run_trial
+    from deepcq.neural import MLPConfig, prelearned_nets, run_baseline_batch, run_batch
 
     torch.set_num_threads(1)
     config = MLPConfig()
@@ -258,9 +258,11 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
                 if opts.mlp_profile:
                     profile_rounds(game, method, params, seeds, config, pre, nets)
             else:
-                run_trial(game, method, params, opts.seed, config, episodes=WARMUP_EPISODES)
-                res = run_trial(game, method, params, opts.seed, config, episodes=episodes)
-                records.append(record(m, env, "mlp", "multi", res.agent_steps, res.wall_s))
+                list(run_baseline_batch(game, method, params, seeds[:2], config, episodes=WARMUP_EPISODES))
+                t0 = time.perf_counter()
+                results = [r for _, r in run_baseline_batch(game, method, params, seeds, config, episodes=episodes)]
+                seconds = time.perf_counter() - t0
+                records.append(record(m, env, "mlp", "multi", sum(r.agent_steps for r in results), seconds, trials))
     return records
 
 
@@ -400,7 +402,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--prelearn-episodes", type=int, default=10_000)
     ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BENCHMARKS))
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
-    ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp CQ-family measurement")
+    ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp measurement")
     ap.add_argument("--mlp-profile", action="store_true", help="after each mlp CQ-family measurement, profile its rounds")
     ap.add_argument("--mlp-torch-prelearning", action="store_true",
                     help="also time neural prelearning with backend.prelearn_engine=torch (the serial engine)")

@@ -24,26 +24,25 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import compiled_features
 from deepcq.neural.row_adam import RowAdam
 from deepcq.neural.stacked import Stacked
-from deepcq.neural.trial_batch import TrialBatch, clip_per_trial, select_networks
+from deepcq.neural.trial_batch import GO, TrialBatch, clip_per_trial, select_networks
 from deepcq.params import Params
 from deepcq.results import Prelearned
 from deepcq.streams import seeded
 from deepcq.tabular import sparse
 from deepcq.tabular.learner import detector_inputs
 
-#: arrays with one row per trial, and with one row per network, that a batch shrinks when trials finish
-PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
-             "aug_n", "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng",
-             "status", "q", "det_q", "det_mu", "trial_ids")
-PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
-               "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
 PAIR_ROWS = 1024  # initial rows of every per-pair table of a trial; doubled (for every trial) when one is full
-GO = 5  # status of a trial that is to run its segment
 
 
 class BatchedCQ(TrialBatch):
     """The multi-agent phase of a CQ-family method for the trials ``seeds`` (one prelearned
     ``Prelearned`` and ``PrelearnedNets`` per trial, or one shared by all)."""
+
+    PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
+                 "aug_n", "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng",
+                 "status", "q", "det_q", "det_mu", "trial_ids")
+    PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
+                   "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
 
     def __init__(self, game: Game, method: Method, params: Params, cfg: MLPConfig, pres: list[Prelearned],
                  nets: list, seeds: list[int], device):
@@ -243,12 +242,7 @@ class BatchedCQ(TrialBatch):
     def drop(self, keep: np.ndarray) -> None:
         """Keep only the trials ``keep`` (a mask over the batch): finished trials stop costing compute.
         A trial's results do not depend on its batch, so this changes none of theirs."""
-        kb = np.flatnonzero(keep)
-        kg = (kb[:, None] * self.n + np.arange(self.n)).ravel()
-        for name in PER_TRIAL:
-            setattr(self, name, getattr(self, name)[kb])
-        for name in PER_NETWORK:
-            setattr(self, name, getattr(self, name)[kg])
+        kb, kg = self._keep_rows(keep, self.n)
         kg_t = torch.as_tensor(kg, device=self.device)
         select_networks([self.qn, self.trunk, self.trunk_tgt, self.q_tgt], self.opt, kg_t, self.G)
         self.q_tgt_tab = self.q_tgt_tab[kg_t]

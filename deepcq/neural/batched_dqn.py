@@ -22,14 +22,11 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.learner import TargetSync
 from deepcq.neural.nets import compiled_features, make_mlp
 from deepcq.neural.stacked import Stacked
-from deepcq.neural.trial_batch import TrialBatch, clip_per_trial, select_networks
+from deepcq.neural.trial_batch import GO, TrialBatch, clip_per_trial, select_networks
 from deepcq.streams import seeded
 
 #: the baselines' ``mode`` in the compiled loop
 MODES = {"independent": 0, "jsq": 1, "jsaq": 2}
-GO = 5  # status of a trial that is to run its segment
-PER_TRIAL = ("ep", "pos", "active", "ret", "rng", "status", "trial_ids")
-PER_NETWORK = ("rep", "rep_n", "batch", "valid")
 
 
 class BatchedDQN(TrialBatch):
@@ -37,6 +34,9 @@ class BatchedDQN(TrialBatch):
 
     A trial's networks start as :func:`~deepcq.neural.nets.make_mlp` makes them after
     ``torch.manual_seed(seed)``, one per table in table order."""
+
+    PER_TRIAL = ("ep", "pos", "active", "ret", "rng", "status", "trial_ids")
+    PER_NETWORK = ("rep", "rep_n", "batch", "valid")
 
     def __init__(self, game: Game, mode: int, cfg: MLPConfig, gamma: float, epsilon: float, seeds: list[int], device):
         self.game, self.mode, self.cfg, self.gamma, self.epsilon, self.device = game, mode, cfg, gamma, epsilon, device
@@ -124,12 +124,7 @@ class BatchedDQN(TrialBatch):
     @torch.no_grad()
     def drop(self, keep: np.ndarray) -> None:
         """Keep only the trials ``keep`` (a mask over the batch); a trial's results do not depend on its batch."""
-        kb = np.flatnonzero(keep)
-        kg = (kb[:, None] * self.T + np.arange(self.T)).ravel()
-        for name in PER_TRIAL:
-            setattr(self, name, getattr(self, name)[kb])
-        for name in PER_NETWORK:
-            setattr(self, name, getattr(self, name)[kg])
+        kb, kg = self._keep_rows(keep, self.T)
         select_networks([self.net, self.tgt], self.opt, torch.as_tensor(kg, device=self.device), self.G)
         self.sync.online, self.sync.target = [self.net.flat], [self.tgt.flat]  # select() made new buffers
         self.B, self.G = len(kb), len(kg)

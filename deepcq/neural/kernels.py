@@ -429,6 +429,26 @@ def next_rows(n, aug_keys, aug_rows, n_states, next_pairs, terminal, sink, out):
 # DQN acting: prelearning (one agent), independent, JSQ, JSAQ (one trial at a time)
 
 
+@njit(cache=True, inline="always")
+def _baseline_step(nbr, cell_rc, height, width, goals, tgt, rewards, ep, pos, active, ret, actions, s, acted, new_pos,
+                   reward, collided, scratch_i, scratch_b):
+    """One joint step of the baselines' loops: who acted, the move, the step counts, the new local
+    states ``s``, collisions and returns.  Returns whether the episode ended."""
+    n = pos.shape[0]
+    for i in range(n):
+        acted[i] = active[i]
+    done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
+                           scratch_i, scratch_b)
+    ep[EP_T] += 1
+    ep[EP_SEG] += 1
+    for i in range(n):
+        s[i] = local_state(cell_rc, height, width, pos[i], tgt)
+        if collided[i]:
+            ep[EP_COLLISIONS] += 1
+        ret[i] += reward[i]
+    return done
+
+
 @njit(cache=True)
 def base_segment(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
@@ -488,17 +508,8 @@ def _base_segment_loop(
         if n_missing[0] > 0:
             return NEED_VALUES
         ja = baseline_actions(mode, q, codes, epsilon, actions, rng)
-        for i in range(n):
-            acted[i] = active[i]
-        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
-                               scratch_i, scratch_b)
-        ep[EP_T] += 1
-        ep[EP_SEG] += 1
-        for i in range(n):
-            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
-            if collided[i]:
-                ep[EP_COLLISIONS] += 1
-            ret[i] += reward[i]
+        done = _baseline_step(nbr, cell_rc, height, width, goals, tgt, rewards, ep, pos, active, ret, actions, s,
+                              acted, new_pos, reward, collided, scratch_i, scratch_b)
         j2 = joint_code(s, base)
         if mode == 2:
             r = 0.0
@@ -643,17 +654,8 @@ def _base_batch_loop(
                 else:
                     _blocks_value(w, sizes, g0 + k, act, onehot, own, -1, s_old, n_states, h, h2, v4)
                 actions[k] = greedy(v4)
-        for i in range(n):
-            acted[i] = active[i]
-        done = joint_step_into(nbr, cell_rc, goals, tgt, rewards, pos, active, actions, new_pos, reward, collided,
-                               scratch_i, scratch_b)
-        ep[EP_T] += 1
-        ep[EP_SEG] += 1
-        for i in range(n):
-            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
-            if collided[i]:
-                ep[EP_COLLISIONS] += 1
-            ret[i] += reward[i]
+        done = _baseline_step(nbr, cell_rc, height, width, goals, tgt, rewards, ep, pos, active, ret, actions, s,
+                              acted, new_pos, reward, collided, scratch_i, scratch_b)
         if mode == 2:
             r = 0.0
             for i in range(n):

@@ -19,6 +19,7 @@ from deepcq.neural import kernels
 from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.results import TrialResult
 
+GO = 5  # status of a trial that is to run its next segment (after the loops' own statuses)
 DROP_SHARE = 4  # finished trials leave the batch once they are a quarter of it (copying the rest costs time)
 
 
@@ -41,6 +42,21 @@ class TrialBatch:
 
     def drop(self, keep: np.ndarray) -> None:
         raise NotImplementedError
+
+    #: names of the arrays with one row per trial, and with one row per network, that :meth:`drop` shrinks
+    PER_TRIAL: tuple[str, ...] = ()
+    PER_NETWORK: tuple[str, ...] = ()
+
+    def _keep_rows(self, keep: np.ndarray, per_trial: int) -> tuple[np.ndarray, np.ndarray]:
+        """Shrink the per-trial and per-network arrays to the trials ``keep`` (a mask; ``per_trial``
+        networks each); returns the kept trials' and networks' indices."""
+        kb = np.flatnonzero(keep)
+        kg = (kb[:, None] * per_trial + np.arange(per_trial)).ravel()
+        for name in self.PER_TRIAL:
+            setattr(self, name, getattr(self, name)[kb])
+        for name in self.PER_NETWORK:
+            setattr(self, name, getattr(self, name)[kg])
+        return kb, kg
 
     def train(self, episodes: int, progress=None):
         """Run every trial for ``episodes`` episodes; yields ``(b, TrialResult)`` as each trial finishes

@@ -60,7 +60,7 @@ def _activate(x, act):
     return x if x > 0 else np.float32(math.expm1(x))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)  # called, not inlined: each inlined copy cost the loops that use it seconds of compile
 def mlp_value(w, sizes, g, act, onehot, i0, i1, f0, f1, h, h2, out):
     """``out[:] = net_g(x)``: network ``g`` of the stacked buffer ``w`` (``sizes`` = ``[G, in, h1, ...,
     out]``, the layer-major layout of :class:`deepcq.neural.stacked.Stacked`), the arithmetic of its
@@ -544,7 +544,7 @@ def _base_segment_loop(
 # the baselines with networks: a segment of every trial of a batch
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)  # called, not inlined: each inlined copy cost the loops that use it seconds of compile
 def _blocks_value(w, sizes, g, act, onehot, own, agent, states, n_states, h, h2, out):
     """``out[:] = net_g(x)`` for an input of one block per local state ``states[i]``: one-hot at row
     ``i * n_states + states[i]``, or the features ``own[agent, states[0]]`` (``agent`` >= 0, one block)

@@ -18,7 +18,7 @@ import yaml
 
 from deepcq.backends import Starts, get_backend
 from deepcq.envs.game import Game
-from deepcq.envs.generated import generated_game
+from deepcq.envs.generated import DEFAULT_MAX_STEPS, generated_game
 from deepcq.envs.solve import MAX_JOINT_STATES, lower_bound_steps, min_joint_steps
 from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn
@@ -52,7 +52,7 @@ def learning(opts) -> list[dict]:
     records = []
     for size in opts.sizes:
         for n in opts.agents:
-            game = generated_game(size, n, opts.seed, opts.goal_mode)
+            game = generated_game(size, n, opts.seed, opts.goal_mode, max_steps=opts.max_steps)
             best, kind = optimum(game)
             pre_eps = opts.prelearn_episodes.get(size, max(opts.prelearn_episodes.values()))
             t0 = time.perf_counter()
@@ -132,8 +132,12 @@ def learning_main(argv: list[str]) -> list[dict]:
     ap.add_argument("--prelearn", nargs="+", default=["16:3000", "32:5000", "64:10000"], metavar="SIZE:EPISODES",
                     help="prelearning episodes per size")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS,
+                    help=f"the episode cap of every row (default {DEFAULT_MAX_STEPS:,}, the generated games' own)")
     ap.add_argument("--quiet", dest="verbose", action="store_false")
     opts = ap.parse_args(argv)
+    if opts.max_steps < 1:
+        ap.error(f"--max-steps must be a positive integer, got {opts.max_steps}")
     try:
         opts.prelearn_episodes = {int(a): int(b) for a, b in (s.split(":") for s in opts.prelearn)}
         opts.mlp_options = {k: yaml.safe_load(v) for k, v in (o.split("=", 1) for o in opts.mlp_option)}

@@ -111,7 +111,7 @@ class MLPConfig:
     fit_steps: int = 20_000  # prelearn_mode fit: at most this many Adam steps per Q_k (batches of 512 states), fewer once its greedy actions match the table's
     fit_lr: float = 0.01  # prelearn_mode fit: Adam step size
     wu_prelearned_share: float = 0.5  # wU: share of each Q_k minibatch drawn from its prelearning transitions, kept all run (0: none)
-    lazy_cache_above: int = 1024  # value caches over more inputs than this are filled on demand
+    lazy_cache_above: int = 1024  # torch prelearning: a value cache over more states is filled on demand; baselines: values saved up to this many inputs
     offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
     batch_trials: int | None = None  # trials trained together in one process (CQ family, deep methods); None = all trials of the run

@@ -132,13 +132,25 @@ def _redeliver_interrupt(unraisable) -> None:
     """``sys.unraisablehook``: a Ctrl-C that arrives while a C callback runs (llvmlite's object-cache
     callback while numba compiles) is swallowed there, printed as "Exception ignored ... Traceback",
     and the run goes on as if nothing was asked; deliver it again to the main thread, quietly, so the
-    run stops as Ctrl-C anywhere else stops it. Other unraisable errors go to the default hook."""
-    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
-        import _thread
+    run stops as Ctrl-C anywhere else stops it. Other unraisable errors go to the default hook.
 
-        _thread.interrupt_main()
+    The interrupt is re-raised from a helper thread a moment later, after this hook has returned:
+    raised at once, it could fire inside the hook itself and be swallowed there in turn (seen as
+    "Exception ignored in sys.unraisablehook"). If it lands in a C callback again, this hook runs again."""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        import threading
+
+        threading.Thread(target=_interrupt_main_soon, daemon=True).start()
         return
     sys.__unraisablehook__(unraisable)
+
+
+def _interrupt_main_soon() -> None:
+    import _thread
+    import time
+
+    time.sleep(0.01)
+    _thread.interrupt_main()
 
 
 def keep_interrupts() -> None:

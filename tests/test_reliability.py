@@ -327,9 +327,9 @@ def test_a_ctrl_c_swallowed_by_a_c_callback_is_delivered_again(monkeypatch):
     monkeypatch.setattr(sys, "__unraisablehook__", shown.append)
     swallowed = types.SimpleNamespace(exc_type=KeyboardInterrupt, exc_value=KeyboardInterrupt(), exc_traceback=None,
                                       err_msg=None, object=None)
+    cli._redeliver_interrupt(swallowed)  # returns first: an interrupt raised inside the hook would be swallowed too
     with pytest.raises(KeyboardInterrupt):
-        cli._redeliver_interrupt(swallowed)
-        for _ in range(1000):  # the interrupt arrives at the main thread's next bytecode boundary
+        for _ in range(1000):  # then it arrives in the main thread
             time.sleep(0.001)
     assert shown == []
     other = types.SimpleNamespace(exc_type=ValueError, exc_value=ValueError("x"), exc_traceback=None, err_msg=None,

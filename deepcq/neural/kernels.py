@@ -27,7 +27,7 @@ from deepcq.streams import no_stream, uniform
 from deepcq.tabular import sparse
 from deepcq.tabular.kernels import (EP_COLLISIONS, EP_INDEX, EP_RUNNING, EP_T, EP_TARGET, FINISHED,
                                     NEED_AUG_ROWS, NEED_W2_ROWS, aug_key, augment, baseline_actions, begin_episode,
-                                    close_step, find_matches, finish_episode, greedy, joint_code, loop_scratch, observe,
+                                    close_step, find_matches, finish_episode, greedy, loop_scratch, observe,
                                     open_step, pick_action, playing, rand_int, row_max, seed_rng, take_step)
 
 __all__ = ["seed_rng", "FINISHED", "NEED_AUG_ROWS", "NEED_W2_ROWS", "SEGMENT", "NEED_VALUES", "EP_INDEX", "EP_RUNNING"]
@@ -452,21 +452,19 @@ def _baseline_step(nbr, cell_rc, height, width, goals, tgt, rewards, ep, pos, ac
 @njit(cache=True)
 def base_segment(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
-    mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
+    epsilon, end_episode, step_budget, q, valid, missing, n_missing,
     ep, pos, active, ret, tr, n_tr,
     out_steps, out_truncated, out_collisions, out_returns,
 ):
-    """Plain DQN acting: independent (mode 0, also prelearning with one agent), JSQ (1), JSAQ (2).
-
-    ``q[t, code]`` caches the values of table ``t`` (agent, or 0 for JSAQ) at input ``code`` (the local
-    state, or the joint code of the local states in base ``base``); where ``valid[code]`` is False the
-    loop returns NEED_VALUES *before* drawing any random number, with the codes in ``missing``, and is
-    called again once the learner has filled them.  Transitions: agent, code, action, reward, next
-    code, terminal (JSAQ: joint action, mean reward, terminal = episode end).
+    """DQN acting of the torch prelearning engine: the agent of a single-agent game, epsilon-greedy
+    on ``q[0, s]``, its network's cached values at local state ``s``.  Where ``valid[s]`` is False the
+    loop returns NEED_VALUES *before* drawing any random number, with the state in ``missing``, and is
+    called again once the learner has filled it.  Transitions: agent (0), state, action, reward, next
+    state, terminal.
     """
     return _base_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
-        mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
+        epsilon, end_episode, step_budget, q, valid, missing, n_missing,
         ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, loop_scratch(pos.shape[0]),
         no_stream(),
     )
@@ -475,69 +473,35 @@ def base_segment(
 @njit(cache=True, _nrt=False)
 def _base_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
-        mode, epsilon, end_episode, step_budget, base, q, valid, missing, n_missing,
+        epsilon, end_episode, step_budget, q, valid, missing, n_missing,
         ep, pos, active, ret, tr, n_tr, out_steps, out_truncated, out_collisions, out_returns, scratch, rng,
 ):
-    n = pos.shape[0]
-    s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
-        match_row, codes = scratch
+    s, s_old, actions, acted, _, new_pos, reward, collided, scratch_i, scratch_b, _, _, _, _ = scratch
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT
         begin_episode(nbr, starts, target, random_placement, ep, pos, active, ret, rng)
         tgt = ep[EP_TARGET]
-        for i in range(n):
-            s[i] = local_state(cell_rc, height, width, pos[i], tgt)
-        if mode == 0:
-            for i in range(n):
-                codes[i] = s[i]
-        else:
-            j = joint_code(s, base)
-            for i in range(n):
-                codes[i] = j
+        s_old[0] = local_state(cell_rc, height, width, pos[0], tgt)
         n_missing[0] = 0
-        for i in range(n):
-            if not valid[codes[i]]:
-                dup = False
-                for m in range(n_missing[0]):
-                    if missing[m] == codes[i]:
-                        dup = True
-                if not dup:
-                    missing[n_missing[0]] = codes[i]
-                    n_missing[0] += 1
-        if n_missing[0] > 0:
+        if not valid[s_old[0]]:
+            missing[0] = s_old[0]
+            n_missing[0] = 1
             return NEED_VALUES
-        ja = baseline_actions(mode, q, codes, epsilon, actions, rng)
+        baseline_actions(0, q, s_old, epsilon, actions, rng)
         done = _baseline_step(nbr, cell_rc, height, width, goals, tgt, rewards, ep, pos, active, ret, actions, s,
                               acted, new_pos, reward, collided, scratch_i, scratch_b)
-        j2 = joint_code(s, base)
-        if mode == 2:
-            r = 0.0
-            for i in range(n):
-                r += reward[i]
+        if acted[0]:
             t = n_tr[0]
             n_tr[0] += 1
             tr[t, 0] = 0
-            tr[t, 1] = codes[0]
-            tr[t, 2] = ja
-            tr[t, 3] = r / n
-            tr[t, 4] = j2
-            tr[t, 5] = 1.0 if done else 0.0
-        else:
-            for k in range(n):
-                if not acted[k]:
-                    continue
-                t = n_tr[0]
-                n_tr[0] += 1
-                tr[t, 0] = k
-                tr[t, 1] = codes[k]
-                tr[t, 2] = actions[k]
-                tr[t, 3] = reward[k]
-                tr[t, 4] = s[k] if mode == 0 else j2
-                tr[t, 5] = 1.0 if (done or not active[k]) else 0.0
+            tr[t, 1] = s_old[0]
+            tr[t, 2] = actions[0]
+            tr[t, 3] = reward[0]
+            tr[t, 4] = s[0]
+            tr[t, 5] = 1.0 if (done or not active[0]) else 0.0
         finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
     return FINISHED
-
 
 
 # ---------------------------------------------------------------------------------------------

@@ -129,7 +129,7 @@ def _game_args(game: Game):
 
 
 class DQN:
-    """DQN of the one agent of a single-agent game, acting through :func:`kernels.base_segment` (mode 0)
+    """DQN of the one agent of a single-agent game, acting through :func:`kernels.base_segment`
     on a cache of its network's values at every local state (filled on demand above ``lazy_cache_above``
     states).  ``own[agents[0]]`` is its feature table."""
 
@@ -225,9 +225,9 @@ class DQN:
             self.ep[kernels.EP_SEG] = 0
             self.n_tr[0] = 0
             while True:
-                status = kernels.base_segment(*game_args, 0, self.epsilon, episodes, cfg.train_every,
-                                              self.n_codes, self.q, self.valid, self.missing, self.n_missing, self.ep,
-                                              self.pos, self.active, self.ret, self.tr, self.n_tr, *out[:4])
+                status = kernels.base_segment(*game_args, self.epsilon, episodes, cfg.train_every, self.q,
+                                              self.valid, self.missing, self.n_missing, self.ep, self.pos, self.active,
+                                              self.ret, self.tr, self.n_tr, *out[:4])
                 if status != kernels.NEED_VALUES:
                     break
                 self.refresh(self.missing[: self.n_missing[0]].copy())

@@ -77,3 +77,20 @@ def test_no_two_parts_of_deepcq_import_each_other_and_no_private_name_crosses():
     assert [(u, v) for u in graph for v in graph[u] if reaches(v, u)] == []
     assert [(u, v, name) for u, targets in imports.items() for v, name in targets if name.startswith("_")] == []
     assert "deepcq.neural" not in graph["deepcq.run"] and "deepcq.run" not in graph["deepcq.neural"]
+
+
+@pytest.mark.parametrize("method", ["jsq", "gpcq"])
+def test_the_runner_batches_mlp_trials_and_a_batch_changes_no_trial(tmp_path, method):
+    """``backend.batch_trials`` through the runner, for a baseline and a CQ-family method: three trials
+    in batches of two end with the episode table of three trained one at a time."""
+    common = ["backend=mlp", f"method={method}", "env=tunnel_to_goal", "experiment=quick", "trials=3", "episodes=5",
+              "max_steps=60", "prelearn.episodes=20", "backend.prelearn_episodes=10", "backend.warmup=16",
+              "backend.batch_size=16", "backend.num_threads=1", "progress=false", f"cache_dir={tmp_path / 'c'}"]
+    tables = []
+    for size in (2, 1):
+        with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "configs")):
+            cfg = OmegaConf.to_container(compose(config_name="config", overrides=[*common, f"backend.batch_trials={size}"]),
+                                         resolve=True)
+        runmod.run(cfg, tmp_path / str(size), log=lambda *_: None)
+        tables.append((tmp_path / str(size) / "episodes.csv").read_bytes())
+    assert tables[0] == tables[1] and tables[0].count(b"\n") == 1 + 3 * 5

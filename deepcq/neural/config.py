@@ -114,7 +114,7 @@ class MLPConfig:
     lazy_cache_above: int = 1024  # torch prelearning: a value cache over more states is filled on demand; baselines: values saved up to this many inputs
     offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
-    batch_trials: int | None = None  # trials trained together in one process (CQ family, deep methods); None = all trials of the run
+    batch_trials: int | None = None  # trials trained together in one process (every method); None = all trials of the run
     device: str = "cpu"
     num_threads: int = 0  # torch.set_num_threads when > 0
     deterministic: bool = True  # torch.use_deterministic_algorithms

@@ -40,4 +40,3 @@ def pytest_configure(config):
     if proc.returncode:  # the tests will compile what they need themselves
         last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
         print(f"deepcq.warmup failed ({last}); the workers compile on their own", file=sys.stderr)
-

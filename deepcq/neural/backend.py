@@ -21,8 +21,8 @@ from deepcq.prelearning import game_digest, warn_damaged_cache
 from deepcq.results import Prelearned, TrialResult
 from deepcq.tabular.learner import prelearn
 
-__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq", "build_batch", "prelearned_nets",
-           "cached_prelearned_nets"]
+__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq",
+           "build_batch", "prelearned_nets", "cached_prelearned_nets"]
 
 
 @dataclasses.dataclass

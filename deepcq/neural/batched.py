@@ -38,9 +38,9 @@ class BatchedCQ(TrialBatch):
     """The multi-agent phase of a CQ-family method for the trials ``seeds`` (one prelearned
     ``Prelearned`` and ``PrelearnedNets`` per trial, or one shared by all)."""
 
-    PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used", "aug_state_n",
-                 "aug_n", "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active", "prev_s", "ret", "rng",
-                 "status", "q", "det_q", "det_mu", "trial_ids")
+    PER_TRIAL = ("er", "er_n", "w1_buf", "w1_n", "aug_keys", "aug_rows", "aug_q", "aug_meta", "aug_used",
+                 "aug_state_n", "aug_n", "w2_keys", "w2_rows", "w2_buf", "w2_n", "w2_used", "ep", "pos", "active",
+                 "prev_s", "ret", "rng", "status", "q", "det_q", "det_mu", "trial_ids")
     PER_NETWORK = ("rep_aug", "rep_aug_n", "rep_own", "rep_own_n", "pre", "pre_n", "batch_aug_i", "batch_aug_f",
                    "batch_own_i", "batch_own_f", "valid_aug", "valid_own")
 

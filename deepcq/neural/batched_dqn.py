@@ -60,7 +60,7 @@ class BatchedDQN(TrialBatch):
             self.tgt.flat.copy_(self.net.flat)
         self.opt = torch.optim.Adam(self.net.params, lr=cfg.lr, fused=True)
         self.sync = TargetSync(cfg, [self.net.flat], [self.tgt.flat])
-        cols = 2 * self.blocks + 3  # kernels.BASE_COLS
+        cols = 2 * self.blocks + 3  # states, action, reward, next states, terminal (kernels._base_record)
         self.rep = np.zeros((self.G, max(cfg.buffer_size // T, cfg.batch_size), cols), np.float32)
         self.rep_n = np.zeros(self.G, np.int64)
         self.batch = np.zeros((self.G, cfg.batch_size, cols), np.float32)

@@ -41,9 +41,6 @@ EP_SIZE = 7
 #: columns of a recorded augmented transition and of a ``Q_k`` transition
 AUG_COLS = ("s", "sl", "a", "r", "s2", "sl2", "terminal", "row")
 OWN_COLS = ("s", "a", "r", "s2", "terminal")
-#: columns of a baseline transition: the local states of its input blocks (one, or every agent's),
-#: the action (JSAQ: joint), the reward (JSAQ: the agents' mean), the next states, terminal
-BASE_COLS = ("s...", "a", "r", "s2...", "terminal")
 RELU, TANH, ELU = 0, 1, 2
 
 
@@ -426,7 +423,7 @@ def next_rows(n, aug_keys, aug_rows, n_states, next_pairs, terminal, sink, out):
 
 
 # ---------------------------------------------------------------------------------------------
-# DQN acting: prelearning (one agent), independent, JSQ, JSAQ (one trial at a time)
+# DQN acting of the torch prelearning engine (one agent), and the joint step the baselines' loops share
 
 
 @njit(cache=True, inline="always")
@@ -546,7 +543,9 @@ def base_segments(
     Greedy actions come from the networks' current weights ``w`` (network ``b * T + t``: table ``t``
     of trial ``b``, ``T`` the agents, or 1 for JSAQ), evaluated only where a greedy choice needs them;
     each trial draws from its own stream ``rng[b]``.  Transitions go to the networks' ring buffers
-    ``rep`` (:data:`BASE_COLS`)."""
+    ``rep``: the local states of the network's input blocks (its agent's, or every agent's), the
+    action (JSAQ: joint), the reward (JSAQ: the agents' mean), the next states, terminal
+    (:func:`_base_record`)."""
     h, h2, _ = forward_scratch(sizes, sizes)
     v = np.empty(sizes[sizes.shape[0] - 1], np.float32)
     n = pos.shape[1]
@@ -564,14 +563,14 @@ def base_segments(
 
 
 @njit(cache=True, inline="always")
-def _base_record(rep, rep_n, blocks, s, a, r, s2, terminal):
-    """Append ``s[blocks], a, r, s2[blocks], terminal`` to a ring buffer."""
+def _base_record(rep, rep_n, first, nb, s, a, r, s2, terminal):
+    """Append ``s[first:first + nb], a, r, s2[first:first + nb], terminal`` to a ring buffer (``2 nb + 3``
+    columns)."""
     i = rep_n[0] % rep.shape[0]
     rep_n[0] += 1
-    nb = blocks.shape[0]
     for j in range(nb):
-        rep[i, j] = s[blocks[j]]
-        rep[i, nb + 2 + j] = s2[blocks[j]]
+        rep[i, j] = s[first + j]
+        rep[i, nb + 2 + j] = s2[first + j]
     rep[i, nb] = a
     rep[i, nb + 1] = r
     rep[i, 2 * nb + 2] = terminal
@@ -586,9 +585,7 @@ def _base_batch_loop(
 ):
     n = pos.shape[0]
     n_states = own.shape[1]
-    s, s_old, actions, acted, _, new_pos, reward, collided, scratch_i, scratch_b, _, _, _, every = scratch
-    for i in range(n):
-        every[i] = i
+    s, s_old, actions, acted, _, new_pos, reward, collided, scratch_i, scratch_b, _, _, _, _ = scratch
     v4 = v[:4]
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
@@ -624,12 +621,12 @@ def _base_batch_loop(
             r = 0.0
             for i in range(n):
                 r += reward[i]
-            _base_record(rep[0], rep_n[0:1], every, s_old, ja, r / n, s, 1.0 if done else 0.0)
+            _base_record(rep[0], rep_n[0:1], 0, n, s_old, ja, r / n, s, 1.0 if done else 0.0)
         else:
             for k in range(n):
                 if acted[k]:
-                    _base_record(rep[k], rep_n[k:k + 1], every[k:k + 1] if mode == 0 else every, s_old, actions[k],
-                                 reward[k], s, 1.0 if (done or not active[k]) else 0.0)
+                    _base_record(rep[k], rep_n[k:k + 1], k if mode == 0 else 0, 1 if mode == 0 else n, s_old,
+                                 actions[k], reward[k], s, 1.0 if (done or not active[k]) else 0.0)
         finish_episode(done, max_steps, ep, ret, out_steps, out_truncated, out_collisions, out_returns)
     return FINISHED
 

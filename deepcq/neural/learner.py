@@ -131,14 +131,14 @@ def _game_args(game: Game):
 class DQN:
     """DQN of the one agent of a single-agent game, acting through :func:`kernels.base_segment`
     on a cache of its network's values at every local state (filled on demand above ``lazy_cache_above``
-    states).  ``own[agents[0]]`` is its feature table."""
+    states).  ``own[agent]`` is its feature table (the multi-agent game's agent it prelearns)."""
 
     def __init__(self, game: Game, cfg: MLPConfig, gamma: float, epsilon: float, device, own: torch.Tensor,
-                 agents: list[int]):
+                 agent: int):
         if game.n_agents != 1:
             raise ValueError(f"DQN prelearning is single-agent; {game.name} has {game.n_agents} agents")
         self.game, self.cfg, self.gamma, self.epsilon, self.device = game, cfg, gamma, epsilon, device
-        self.own, self.agents = own, agents
+        self.own, self.agent = own, agent
         S = game.n_states
         self.n_codes = S
         self.nets = nn.ModuleList([make_mlp(own.shape[2], 4, cfg, device)])
@@ -175,7 +175,7 @@ class DQN:
 
     def feats(self, codes: torch.Tensor) -> torch.Tensor:
         """Input features at the local states ``codes``."""
-        return self.own[self.agents[0]][codes]
+        return self.own[self.agent][codes]
 
     @torch.no_grad()
     def refresh(self, codes) -> None:
@@ -256,7 +256,7 @@ def prelearn_nets(game: Game, params: Params, cfg: MLPConfig, device, own: torch
     pcfg = dataclasses.replace(cfg, train_every=cfg.prelearn_train_every)
     for k in runs:
         single = game.single_agent(k)
-        dqn = DQN(single, pcfg, p.gamma, p.epsilon, device, own, agents=[k])
+        dqn = DQN(single, pcfg, p.gamma, p.epsilon, device, own, agent=k)
         out = dqn.run(episodes) if episodes > 0 else _outputs(0, 1)
         nets.append(dqn.nets[0])
         steps.append(out[0])

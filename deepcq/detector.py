@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy import stats
 
 
 def t_threshold(window: int, p_th: float) -> float:
@@ -21,6 +20,8 @@ def t_threshold(window: int, p_th: float) -> float:
         raise ValueError(f"window must be an integer >= 2, got {window!r}")
     if not 0.0 < p_th < 1.0:
         raise ValueError(f"p_th must be in (0, 1), got {p_th!r}")
+    from scipy import stats  # here, not at import: half a second that a refused command line need not pay
+
     return float(stats.t.isf(p_th / 2.0, df=int(window) - 1))
 
 
@@ -77,4 +78,6 @@ def p_value(window, mu: float) -> float:
     t = float(t_statistic(window, float(mu)))
     if math.isnan(t):
         return float("nan")
+    from scipy import stats
+
     return float(2.0 * stats.t.sf(abs(t), df=len(window) - 1))

@@ -5,6 +5,9 @@
 * One torch (OpenMP) thread per process, workers and the tests' subprocesses alike: torch's default
   of one thread per core makes two busy workers spin against each other, and a small network's step
   then takes many times as long.
+* ``cli_error``: train.py's check of its command line, run in the test's own process (a subprocess
+  would spend a second starting Python for each bad value; ``tests/test_cli.py`` runs the script
+  itself for a few).
 * On a fresh clone (no numba cache file yet), ``python -m deepcq.warmup`` compiles every numba loop
   once, in two processes, before the workers start; otherwise each worker would compile the same
   loops at the same time.
@@ -19,6 +22,8 @@ import sys
 import threading
 from pathlib import Path
 
+import pytest
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MKL_NUM_THREADS", "1")
 
@@ -29,6 +34,25 @@ if threading.current_thread() is threading.main_thread():
     signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
 
 PACKAGE = Path(__file__).resolve().parents[1] / "deepcq"
+CONFIGS = PACKAGE.parent / "configs"
+
+
+@pytest.fixture
+def cli_error(capsys):
+    """``cli_error(*overrides)``: the one line train.py prints for a bad command line before it exits
+    with status 2 (what ``train.py`` runs first, ``deepcq.cli.precheck_overrides``)."""
+    from deepcq.cli import precheck_overrides
+
+    def check(*overrides: str) -> str:
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_info:
+            precheck_overrides(list(overrides), CONFIGS)
+        out = capsys.readouterr()
+        err = out.err.strip().splitlines()
+        assert exit_info.value.code == 2 and len(err) == 1 and not out.out, (exit_info.value.code, out)
+        return err[0]
+
+    return check
 
 
 def pytest_configure(config):

@@ -83,24 +83,33 @@ def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
     ("backend=mlp backend.lr=fast", "backend.lr must be a number, got 'fast'"),
     ("backend=tabular backend.lr=0.1", "unknown config key 'backend.lr'; allowed keys of backend: name"),
 ])
-def test_bad_values_fail_with_one_line(tmp_path, override, expected):
-    proc = train(tmp_path, "experiment=quick", *override.split(), check=False)
-    assert proc.returncode != 0
-    err = proc.stderr.strip().splitlines()
-    assert len(err) == 1, proc.stderr
-    assert expected in err[0]
-    assert "Traceback" not in proc.stderr
+def test_bad_values_fail_with_one_line(tmp_path, cli_error, override, expected):
+    line = cli_error(f"hydra.run.dir={tmp_path / 'run'}", f"cache_dir={tmp_path / 'c'}", "experiment=quick",
+                     *override.split())
+    assert line.startswith("error: ") and expected in line
+    assert not any(tmp_path.iterdir())  # nothing written
 
 
-def test_bad_mlp_settings_write_nothing(tmp_path):
+def test_bad_mlp_settings_write_nothing(tmp_path, cli_error):
     import torch
 
     bad = ["backend.batch_trials=0"] + ([] if torch.cuda.is_available() else ["backend.device=cuda"])
-    for i, override in enumerate(bad):
-        out = tmp_path / str(i)
-        proc = train(out, "experiment=quick", "backend=mlp", override, check=False)
-        assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-        assert not out.exists() or not any(out.iterdir()), sorted(out.iterdir())
+    for override in bad:
+        assert override.split("=")[0] in cli_error(f"hydra.run.dir={tmp_path / 'run'}", "experiment=quick",
+                                                   "backend=mlp", override)
+        assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("override, expected", [
+    ("method=nope", "Could not find 'method/nope'; allowed: cq,"),  # Hydra's own error, made one line
+    ("epsilon=1.5", "epsilon must be in [0, 1], got 1.5"),  # the run's check
+    ("backend=mlp backend.batch_trials=0", "backend.batch_trials must be a positive integer or null"),
+])
+def test_train_py_itself_exits_2_with_one_line_and_writes_nothing(tmp_path, override, expected):
+    proc = train(tmp_path / "run", "experiment=quick", *override.split(), check=False)
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1 and expected in err[0], proc.stderr
+    assert not any(tmp_path.iterdir())
 
 
 def test_batched_mlp_interrupt_and_resume_give_the_uninterrupted_records(tmp_path, monkeypatch):

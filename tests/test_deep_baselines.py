@@ -307,12 +307,10 @@ def test_tabular_refuses_the_deep_methods_in_one_line_and_writes_nothing(tmp_pat
     ("backend.deep.mixer_width=8", "error: unknown config key 'backend.deep.mixer_width'; allowed keys of "
                                    "backend.deep: activation, adam_eps,"),
 ])
-def test_bad_deep_settings_fail_in_one_line_from_the_cli(tmp_path, override, expected):
+def test_bad_deep_settings_fail_in_one_line_from_the_cli(tmp_path, cli_error, override, expected):
     out = tmp_path / "run"
-    proc = train(out, "method=qmix", "backend=mlp", "experiment=quick", override)
-    err = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2 and len(err) == 1, proc.stderr
-    assert err[0].startswith(expected)
+    line = cli_error(f"hydra.run.dir={out}", "method=qmix", "backend=mlp", "experiment=quick", override)
+    assert line.startswith(expected)
     assert not out.exists()
 
 

@@ -3,10 +3,6 @@ local minima wU's updates of Q_k leave (the thesis's future work 4)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -15,8 +11,6 @@ from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn
 from deepcq.tabular import escape
 from deepcq.tabular.learner import CQLearner, prelearn, run_cq
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_probes_begin_at_after_then_after_doubled_gaps_and_end_before_the_last_100():
@@ -82,10 +76,7 @@ def test_claim_the_probe_takes_gpcqwu_off_its_24_step_route_on_cit():
     (["escape=probe", "method=gpcq"], "escape=probe applies to methods that update Q_k (wU: gpcqwu); gpcq does not"),
     (["escape=probe", "backend=mlp"], "escape=probe is built for backend=tabular only, not backend=mlp"),
 ])
-def test_bad_escape_settings_are_one_line_and_exit_2(tmp_path, overrides, expected):
+def test_bad_escape_settings_are_one_line_and_exit_2(tmp_path, cli_error, overrides, expected):
     method = [] if any(o.startswith("method=") for o in overrides) else ["method=gpcqwu"]
-    proc = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={tmp_path}", "experiment=quick", *method,
-                           *overrides], cwd=ROOT, capture_output=True, text=True, timeout=300)
-    err = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2 and len(err) == 1 and expected in err[0], proc.stderr
-    assert not tmp_path.exists() or not any(tmp_path.iterdir())
+    assert expected in cli_error(f"hydra.run.dir={tmp_path / 'run'}", "experiment=quick", *method, *overrides)
+    assert not any(tmp_path.iterdir())

@@ -4,9 +4,6 @@
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +16,6 @@ from deepcq.prelearning import game_digest
 from deepcq.tabular import convergence, kernels
 from deepcq.tabular.learner import _prelearn_episodes, prelearn
 
-ROOT = Path(__file__).resolve().parents[1]
 LEFT, DOWN, RIGHT, UP = range(4)
 W = 20
 
@@ -154,11 +150,9 @@ def test_bad_values_name_the_value(kw, message):
     ("prelearn.stop=never", "prelearn.stop must be one of fixed, auto, got 'never'"),
     ("prelearn.check_every=0", "prelearn.check_every must be a positive integer, got 0"),
 ])
-def test_cli_refuses_bad_values_with_exit_2(tmp_path, override, expected):
-    proc = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={tmp_path}", "experiment=quick", override],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    err = proc.stderr.strip().splitlines()
-    assert proc.returncode == 2 and len(err) == 1 and expected in err[0], proc.stderr
+def test_cli_refuses_bad_values_with_exit_2(tmp_path, cli_error, override, expected):
+    assert expected in cli_error(f"hydra.run.dir={tmp_path / 'run'}", "experiment=quick", override)
+    assert not any(tmp_path.iterdir())
 
 
 def test_fixed_records_unchanged_and_old_runs_resume(tmp_path):

@@ -228,11 +228,10 @@ def test_8_sigint_while_starting_or_prelearning_gives_no_traceback(tmp_path):
     ("epsilon=1.5", "epsilon must be in [0, 1], got 1.5"),
     ("trials=0", "trials must be a positive integer, got 0"),
 ])
-def test_9_10_bad_values_name_the_key_and_write_nothing(tmp_path, override, expected):
+def test_9_10_bad_values_name_the_key_and_write_nothing(tmp_path, cli_error, override, expected):
     d = tmp_path / "run"
-    proc = train(f"hydra.run.dir={d}", f"cache_dir={tmp_path / 'c'}", "method=gpcq", *override.split(),
-                 "experiment=quick")
-    assert expected in one_line_error(proc)
+    assert expected in cli_error(f"hydra.run.dir={d}", f"cache_dir={tmp_path / 'c'}", "method=gpcq",
+                                 *override.split(), "experiment=quick")
     assert not d.exists() and not (tmp_path / "c").exists()
 
 

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,28 +13,19 @@ from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn
 from deepcq.tabular.learner import check_memory, prelearn, run_cq
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 @pytest.mark.parametrize("method, shape", [("jsq", "8 x 4e+26 x 4"), ("jsaq", "1 x 4e+26 x 65536")])
-def test_jsq_and_jsaq_refuse_from_the_cli_in_one_line(tmp_path, method, shape):
-    cmd = [sys.executable, "train.py", f"hydra.run.dir={tmp_path / 'run'}", "env=generated", "env.size=64",
-           "env.n_agents=8", f"method={method}", "experiment=quick"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith(f"error: {method} on generated-64x64-8a-swap-s0 needs a {shape} table = ")
-    assert "GiB, over memory_limit 4.00 GiB" in lines[0]
+def test_jsq_and_jsaq_refuse_from_the_cli_in_one_line(tmp_path, cli_error, method, shape):
+    line = cli_error(f"hydra.run.dir={tmp_path / 'run'}", "env=generated", "env.size=64", "env.n_agents=8",
+                     f"method={method}", "experiment=quick")
+    assert line.startswith(f"error: {method} on generated-64x64-8a-swap-s0 needs a {shape} table = ")
+    assert "GiB, over memory_limit 4.00 GiB" in line
     assert not (tmp_path / "run").exists()  # refused before anything was written
 
 
-def test_memory_limit_override_refuses_a_small_table_too(tmp_path):
-    cmd = [sys.executable, "train.py", f"hydra.run.dir={tmp_path}", "env=isr", "method=jsaq", "memory_limit=1000",
-           "experiment=quick"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2
-    assert proc.stderr.strip() == "error: jsaq on isr needs a 1 x 1849 x 16 table = 0.00 GiB, over memory_limit 0.00 GiB"
+def test_memory_limit_override_refuses_a_small_table_too(tmp_path, cli_error):
+    line = cli_error(f"hydra.run.dir={tmp_path}", "env=isr", "method=jsaq", "memory_limit=1000", "experiment=quick")
+    assert line == "error: jsaq on isr needs a 1 x 1849 x 16 table = 0.00 GiB, over memory_limit 0.00 GiB"
 
 
 def test_check_memory_states_the_needed_size():

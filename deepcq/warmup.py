@@ -36,8 +36,9 @@ def _runs(part: str) -> list[tuple[str, list[str]]]:
 
 
 PARTS = ("tabular", "mlp-cq", "mlp-others")
-#: the parts in each of the two processes of a full warm-up
-HALVES = ("mlp-cq", "tabular,mlp-others")
+#: the parts in each of the two processes of a full warm-up (mlp-others first: by the time the
+#: tabular part starts, the other process has compiled and cached the prelearning loop both need)
+HALVES = ("mlp-cq", "mlp-others,tabular")
 
 
 def warm(part: str) -> None:

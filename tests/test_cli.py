@@ -56,16 +56,23 @@ def test_every_method_runs_on_every_game(tmp_path, method):
 
 
 def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
+    """train.py's run, then the same seed through the runner in this process (its own prelearning
+    cache, so nothing is shared): the same bytes; another seed: other records."""
     a, b = tmp_path / "a", tmp_path / "b"
     train(a, "method=gpcqbd", "env=isr", "seed=7", *TINY)
-    train(b, "method=gpcqbd", "env=isr", "seed=7", *TINY)
+
+    def again(out, seed):
+        cfg = config("method=gpcqbd", "env=isr", f"seed={seed}", *TINY, f"cache_dir={out / 'cache'}", "progress=false")
+        runmod.run(cfg, out, log=lambda *_: None)
+
+    again(b, 7)
     assert (a / "episodes.csv").read_bytes() == (b / "episodes.csv").read_bytes()
     summary = json.loads((a / "summary.json").read_text())
     assert summary["seed"] == 7 and summary["method"] == "gpcqbd" and summary["trials"] == 2
     with np.load(a / "trials" / "trial_000.npz") as z:
         assert {"table_q", "table_aug_pairs", "table_aug_q"} <= set(z.files)
     c = tmp_path / "c"
-    train(c, "method=gpcqbd", "env=isr", "seed=8", *TINY)
+    again(c, 8)
     assert (a / "episodes.csv").read_bytes() != (c / "episodes.csv").read_bytes()
 
 

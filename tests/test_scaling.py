@@ -85,9 +85,9 @@ def test_learning_bench_schema(tmp_path):
 def test_learning_bench_mlp_fit_and_options(tmp_path, capsys):
     recs = bench.main(["learning", "--sizes", "8", "--agents", "2", "--trials", "1", "--methods", "gpcq-mlp",
                        "--mlp-sizes", "8", "--mlp-prelearn", "fit", "--mlp-option", "fit_steps=500",
-                       "--cq-episodes", "5", "--prelearn", "8:2000", "--quiet"])
+                       "--cq-episodes", "5", "--prelearn", "8:2000", "--max-steps", "300", "--quiet"])
     assert [(r["method"], r["backend"]) for r in recs] == [("gpcq", "mlp-fit")]
-    assert recs[0]["steps_mean"] >= recs[0]["optimum"]
+    assert recs[0]["optimum"] <= recs[0]["steps_mean"] <= 300
     with pytest.raises(SystemExit) as e:
         bench.main(["learning", "--mlp-option", "colour=red"])
     assert e.value.code == 2 and "unknown backend option 'colour'" in capsys.readouterr().err

@@ -45,7 +45,7 @@ def assert_same_runs(a: Path, b: Path, names: list[str]) -> None:
 def test_reproduce_submitit_local_equals_joblib(tmp_path):
     assert reproduce.main([*REPRO, "jobs=2", f"out={tmp_path / 'joblib'}", f"cache_dir={tmp_path / 'cj'}"]) == 0
     proc = module("deepcq.reproduce", *REPRO, f"out={tmp_path / 'submitit'}", f"cache_dir={tmp_path / 'cs'}",
-                  "launcher=submitit_local", f"launcher.folder={tmp_path / 'jobs'}", "launcher.poll_s=0.5")
+                  "launcher=submitit_local", f"launcher.folder={tmp_path / 'jobs'}", "launcher.poll_s=0.1")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "to run on submitit_local" in proc.stdout
     assert_same_runs(tmp_path / "joblib", tmp_path / "submitit", ["isr/cq-tabular-seed0", "isr/gpcq-tabular-seed0"])
@@ -60,7 +60,7 @@ def test_compare_submitit_local_equals_joblib(tmp_path):
     assert compare.main([*COMPARE, "jobs=1", f"out={tmp_path / 'joblib'}", f"docs={tmp_path / 'dj'}",
                          f"cache_dir={tmp_path / 'cj'}"]) == 0
     proc = module("deepcq.compare", *COMPARE, f"out={tmp_path / 'submitit'}", f"docs={tmp_path / 'ds'}",
-                  f"cache_dir={tmp_path / 'cs'}", "launcher=submitit_local", "launcher.poll_s=0.5")
+                  f"cache_dir={tmp_path / 'cs'}", "launcher=submitit_local", "launcher.poll_s=0.1")
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = proc.stdout
     assert out.index("prelearned isr") < out.index("gpcq     isr              mlp")  # prelearning first
@@ -75,7 +75,7 @@ def test_compare_submitit_local_equals_joblib(tmp_path):
 def test_failed_job_one_line_the_others_collected(tmp_path, capsys):
     # jsq's table on cmu is over memory_limit (refused inside the job), on isr it is not
     argv = ["methods=jsq", "games=isr,cmu", "trials=1", "episodes=30", "memory_limit=200000",
-            f"out={tmp_path / 'runs'}", f"cache_dir={tmp_path / 'c'}", "launcher=submitit_local", "launcher.poll_s=0.5"]
+            f"out={tmp_path / 'runs'}", f"cache_dir={tmp_path / 'c'}", "launcher=submitit_local", "launcher.poll_s=0.1"]
     assert reproduce.main(argv) == 1
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("error:")]
     assert len(err) == 1 and err[0].startswith("error: cell jsq cmu failed (job ")

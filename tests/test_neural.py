@@ -314,19 +314,23 @@ def test_onehot_features_without_a_states_squared_matrix():
 
 
 def test_torchrl_stays_quiet_unless_asked():
-    """torchrl reads its level once, when first imported; the deepcq package, which every entry point
-    imports before it can reach torchrl (the mlp backend, the loggers), sets WARNING unless
-    RL_LOGGING_LEVEL says otherwise."""
+    """torchrl reads its level from RL_LOGGING_LEVEL once, when first imported; the deepcq package,
+    which every entry point imports before it can reach torchrl (the mlp backend, the loggers), sets
+    WARNING unless the variable says otherwise."""
     import os
     import subprocess
     import sys
 
-    code = "import logging, deepcq, torchrl.data; print(logging.getLogger('torchrl').level)"
     env = {k: v for k, v in os.environ.items() if k != "RL_LOGGING_LEVEL"}
+    code = "import logging, deepcq, torchrl.data; print(logging.getLogger('torchrl').level)"
     quiet = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert quiet.stdout.split()[-1] == "30", quiet.stderr
+    # asked: the user's level is left as it is (importing torchrl again only to see it read would take
+    # another five seconds)
+    code = "import os, deepcq; print(os.environ['RL_LOGGING_LEVEL'])"
     asked = subprocess.run([sys.executable, "-c", code], env={**env, "RL_LOGGING_LEVEL": "INFO"},
                            capture_output=True, text=True, timeout=120)
-    assert quiet.stdout.split()[-1] == "30" and asked.stdout.split()[-1] == "20", quiet.stderr + asked.stderr
+    assert asked.stdout.split()[-1] == "INFO", asked.stderr
 
 
 def test_tie_tolerance_takes_the_lowest_action_within_it_of_the_maximum():

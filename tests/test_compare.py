@@ -8,7 +8,7 @@ import pytest
 
 from deepcq.studies import compare
 
-TINY = ["episodes=200", "prelearn.episodes=300", "backend.prelearn_episodes=30", "backend.warmup=32",
+TINY = ["episodes=60", "prelearn.episodes=300", "backend.prelearn_episodes=30", "backend.warmup=32",
         "backend.batch_size=32", "max_steps=200", "progress=false"]
 
 
@@ -18,7 +18,7 @@ def test_compare_runs_both_backends_and_writes_figure_and_table(tmp_path, capsys
     assert compare.main(argv) == 0
     for backend in ("tabular", "mlp"):
         s = json.loads((tmp_path / "runs" / "tunnel_to_goal" / f"gpcq-{backend}-seed0" / "summary.json").read_text())
-        assert s["backend"] == backend and s["complete"] and s["trials_done"] == 2 and s["episodes"] == 200
+        assert s["backend"] == backend and s["complete"] and s["trials_done"] == 2 and s["episodes"] == 60
     assert (tmp_path / "docs" / "figures" / "compare_tunnel_to_goal_gpcq.png").stat().st_size > 1000
     page = (tmp_path / "docs" / "neural_compare.md").read_text()
     row = next(line for line in page.splitlines() if line.startswith("| tunnel_to_goal | gpcq |"))

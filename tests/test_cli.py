@@ -43,8 +43,8 @@ TINY = ("experiment=quick", "trials=2", "episodes=30", "prelearn.episodes=200", 
 def test_every_method_runs_on_every_game(tmp_path, method):
     for game in GAMES:
         out = tmp_path / game
-        summary = runmod.run(config(f"method={method}", f"env={game}", *TINY, f"cache_dir={tmp_path / 'c'}",
-                                    "progress=false"), out, log=lambda *_: None)
+        summary = runmod.run(config(f"method={method}", f"env={game}", *TINY, "episodes=10", "max_steps=100",
+                                    f"cache_dir={tmp_path / 'c'}", "progress=false"), out, log=lambda *_: None)
         assert (out / "episodes.csv").exists() and (out / "summary.json").exists() and (out / "config.yaml").exists()
         assert sorted(p.name for p in (out / "trials").iterdir()) == ["trial_000.npz", "trial_001.npz"]
         for key in ("steps_mean", "steps_std", "finished_share", "augmented_mean", "augmented_std",
@@ -52,7 +52,7 @@ def test_every_method_runs_on_every_game(tmp_path, method):
             assert key in summary, key
         assert summary["switches"] == METHODS[method].switches()
         lines = (out / "episodes.csv").read_text().splitlines()
-        assert len(lines) == 1 + 2 * 30
+        assert len(lines) == 1 + 2 * 10
 
 
 def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):

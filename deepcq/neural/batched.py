@@ -24,7 +24,7 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.nets import compiled_features
 from deepcq.neural.row_adam import RowAdam
 from deepcq.neural.stacked import Stacked
-from deepcq.neural.trial_batch import GO, TrialBatch, clip_per_trial, select_networks
+from deepcq.neural.trial_batch import GO, TrialBatch, clip_per_trial, select_networks, td_loss
 from deepcq.params import Params
 from deepcq.results import Prelearned
 from deepcq.streams import seeded
@@ -479,11 +479,3 @@ class BatchedCQ(TrialBatch):
         for k in range(self.n):
             kernels.q_values(self.h_q, self.qn.numba_sizes, b * self.n + k, self.qn.act_code, self.onehot,
                              self.own_np, k, states, out[k])
-
-
-def td_loss(cfg: MLPConfig, err: torch.Tensor) -> torch.Tensor:
-    """Per-sample loss of TD errors ``err``: squared, or Huber (``smooth_l1`` with beta 1)."""
-    if cfg.loss == "huber":
-        a = err.abs()
-        return torch.where(a < 1.0, 0.5 * err * err, a - 0.5)
-    return err * err

@@ -17,12 +17,11 @@ import torch
 
 from deepcq.envs.game import Game
 from deepcq.neural import kernels
-from deepcq.neural.batched import td_loss
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.learner import TargetSync
 from deepcq.neural.nets import compiled_features, make_mlp
 from deepcq.neural.stacked import Stacked
-from deepcq.neural.trial_batch import GO, TrialBatch, clip_per_trial, select_networks
+from deepcq.neural.trial_batch import GO, TrialBatch, clip_per_trial, select_networks, td_loss
 from deepcq.streams import seeded
 
 #: the baselines' ``mode`` in the compiled loop

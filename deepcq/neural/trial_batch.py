@@ -4,7 +4,8 @@
 trial then one training step of every network, reports each trial as it finishes and drops
 finished trials a quarter of the batch at a time.  :func:`clip_per_trial` and
 :func:`select_networks` are the two pieces of optimiser bookkeeping that keep a trial's results
-independent of the other trials of its batch.
+independent of the other trials of its batch; :func:`td_loss` is the per-sample TD loss they both
+train on.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import torch
 
 from deepcq.neural import kernels
+from deepcq.neural.config import MLPConfig
 from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.results import TrialResult
 
@@ -120,3 +122,11 @@ def select_networks(nets: list, opt: torch.optim.Optimizer, keep: torch.Tensor, 
         group["params"] = [moved[p] for p in group["params"]]
     opt.state = defaultdict(dict, {moved[p]: {k: (v[keep] if v.dim() and v.shape[0] == G else v)
                                               for k, v in st.items()} for p, st in opt.state.items()})
+
+
+def td_loss(cfg: MLPConfig, err: torch.Tensor) -> torch.Tensor:
+    """Per-sample loss of TD errors ``err``: squared, or Huber (``smooth_l1`` with beta 1)."""
+    if cfg.loss == "huber":
+        a = err.abs()
+        return torch.where(a < 1.0, 0.5 * err * err, a - 0.5)
+    return err * err

@@ -13,7 +13,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from deepcq.cli import keep_interrupts, precheck_overrides
+from deepcq.runs.cli import keep_interrupts, precheck_overrides
 
 CONFIG_DIR = "configs"  # next to this file (Hydra resolves config_path against it, the pre-check too)
 
@@ -22,7 +22,7 @@ CONFIG_DIR = "configs"  # next to this file (Hydra resolves config_path against 
 def main(cfg: DictConfig) -> dict:
     from hydra.core.hydra_config import HydraConfig
 
-    from deepcq.run import ConfigError, run
+    from deepcq.runs.run import ConfigError, run
 
     run_dir = HydraConfig.get().runtime.output_dir
     plain = OmegaConf.to_container(cfg, resolve=True)

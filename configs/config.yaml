@@ -1,7 +1,7 @@
 # deepcq training run: python train.py method=gpcqwu backend=tabular env=isr seed=3
 #
 # Every setting, its type and its default is defined once, in the dataclasses the schema `run_schema`
-# is derived from (deepcq/schema.py): the run's own settings (seed, trials, max_steps, resume, ...:
+# is derived from (deepcq/runs/schema.py): the run's own settings (seed, trials, max_steps, resume, ...:
 # deepcq.params.RunSettings), the learning parameters (epsilon, alpha, gamma, window, p_th, partner,
 # escape*, detector*: deepcq.params.Params), prelearn.* (deepcq.params.Prelearn) and rewards.*
 # (deepcq.envs.game.DEFAULT_REWARDS); backend.* in the backend's own (configs/backend/*.yaml).

@@ -2,7 +2,7 @@
 
 import os
 
-from deepcq import resolvers as _resolvers
+from deepcq.runs import resolvers as _resolvers
 
 # torchrl logs every storage it creates at INFO; its own switch, read once when torchrl is first
 # imported, keeps the console quiet unless asked for (RL_LOGGING_LEVEL=INFO).  Set here, where every
@@ -11,6 +11,6 @@ os.environ.setdefault("RL_LOGGING_LEVEL", "WARNING")
 
 _resolvers.register()
 
-from deepcq import schema as _schema  # noqa: E402 - after the environment above: it imports the settings
+from deepcq.runs import schema as _schema  # noqa: E402 - after the environment above: it imports the settings
 
 _schema.register()

@@ -1,11 +1,11 @@
 """The learning backends, by the name a run's config gives them (``backend.name``): ``tabular`` and ``mlp``.
 
-The runner (:mod:`deepcq.run`) and the learning study (:mod:`deepcq.studies.scaling`) know a backend only
+The runner (:mod:`deepcq.runs.run`) and the learning study (:mod:`deepcq.studies.scaling`) know a backend only
 as its :class:`Backend`: how it reads and checks its settings, what its CQ-family trials start from
 on top of the tabular prelearned tables every backend shares (:mod:`deepcq.prelearning`), how it
 produces trials (one at a time, or trained together) and how it writes their tables.  A new backend
 is one more entry in :data:`BACKENDS`.  Each backend names the dataclass of its config group (``backend.*``),
-from which the run config's schema takes the group's keys, types and defaults (:mod:`deepcq.schema`).
+from which the run config's schema takes the group's keys, types and defaults (:mod:`deepcq.runs.schema`).
 A backend imports its machinery in its functions (the tabular loops' numba kernels, the mlp backend's
 torch), so that importing this registry, and the schema, stays light.
 """
@@ -16,7 +16,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from deepcq import io as dio
+from deepcq.runs import io as dio
 from deepcq.envs.game import Game
 from deepcq.methods import THESIS_METHODS, Method
 from deepcq.neural.config import MLPConfig

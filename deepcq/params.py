@@ -1,7 +1,7 @@
 """A run's settings, validated once with one-line errors: the learning parameters (docs/behaviour.md
 4-5; :class:`Params`, :class:`Prelearn`) and the run's own (:class:`RunSettings`).  These dataclasses
 define every top-level setting of a run config, its type and its default; the Hydra schema is derived
-from them (:mod:`deepcq.schema`)."""
+from them (:mod:`deepcq.runs.schema`)."""
 
 from __future__ import annotations
 

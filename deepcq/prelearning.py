@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import io as dio
-from deepcq import rundir
+from deepcq.runs import io as dio
+from deepcq.runs import rundir
 from deepcq.envs.game import Game
 from deepcq.params import AUTO_FIELDS, Prelearn
 from deepcq.results import DAMAGED, Prelearned

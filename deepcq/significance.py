@@ -1,4 +1,4 @@
-"""Welch's t-test of two sets of trials' final means, as every page and ``deepcq.plot`` print it."""
+"""Welch's t-test of two sets of trials' final means, as every page and ``deepcq.viewers.plot`` print it."""
 
 from __future__ import annotations
 

@@ -43,7 +43,7 @@ HALVES = ("mlp-cq", "mlp-others,tabular")
 
 def warm(part: str) -> None:
     """Run every method of ``part`` on a tiny protocol, in this process."""
-    from deepcq import run as runmod
+    from deepcq.runs import run as runmod
     from deepcq.studies.reproduce import cell_config
 
     runs = _runs(part)
@@ -52,7 +52,7 @@ def warm(part: str) -> None:
             cfg = cell_config(method, "tunnel_to_goal", 2, [*TINY, *overrides, f"cache_dir={tmp}/c"])
             runmod.run(cfg, Path(tmp) / str(i), log=lambda *_: None)
         if part == "tabular":  # the traced replay of a learning episode (the last run: a CQ-family one), the joint-state search
-            from deepcq import evaluate
+            from deepcq.viewers import evaluate
             from deepcq.envs.game import maze_game
             from deepcq.envs.solve import min_joint_steps
 

@@ -40,8 +40,8 @@ CONFIGS = PACKAGE.parent / "configs"
 @pytest.fixture
 def cli_error(capsys):
     """``cli_error(*overrides)``: the one line train.py prints for a bad command line before it exits
-    with status 2 (what ``train.py`` runs first, ``deepcq.cli.precheck_overrides``)."""
-    from deepcq.cli import precheck_overrides
+    with status 2 (what ``train.py`` runs first, ``deepcq.runs.cli.precheck_overrides``)."""
+    from deepcq.runs.cli import precheck_overrides
 
     def check(*overrides: str) -> str:
         capsys.readouterr()

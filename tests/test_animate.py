@@ -30,7 +30,7 @@ def run_dir(tmp_path_factory):
 def evaluate(*args: str) -> subprocess.CompletedProcess:
     """``python -m deepcq.evaluate ARGS``, run in this process (its entry point as a subprocess is
     tested in tests/test_cli.py): saves a python start-up and torch import per call."""
-    from deepcq.evaluate import main
+    from deepcq.viewers.evaluate import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -38,7 +38,7 @@ def evaluate(*args: str) -> subprocess.CompletedProcess:
             code = main(list(args))
         except SystemExit as exc:  # argparse
             code = exc.code
-    return subprocess.CompletedProcess(["deepcq.evaluate", *args], code, out.getvalue(), err.getvalue())
+    return subprocess.CompletedProcess(["deepcq.viewers.evaluate", *args], code, out.getvalue(), err.getvalue())
 
 
 def test_the_gif_has_one_frame_per_position_of_the_rollout(run_dir, tmp_path):
@@ -66,7 +66,7 @@ def test_walls_are_drawn_on_the_side_they_block():
     import matplotlib.pyplot as plt
 
     from deepcq.envs.game import maze_game
-    from deepcq.figures import draw_maze
+    from deepcq.viewers.figures import draw_maze
 
     game = maze_game("tunnel_to_goal")
     fig, ax = plt.subplots()
@@ -84,7 +84,7 @@ def test_walls_are_drawn_on_the_side_they_block():
 
 
 def _records(run_dir, trial=0):
-    from deepcq.run import load_records
+    from deepcq.runs.run import load_records
 
     return load_records(Path(run_dir), trial)
 
@@ -94,7 +94,7 @@ def test_a_learning_episode_replays_the_recorded_one(run_dir, episode):
     import yaml
 
     from deepcq.envs.game import maze_game
-    from deepcq.evaluate import learning_episode, make_env
+    from deepcq.viewers.evaluate import learning_episode, make_env
 
     cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
     game = maze_game("tunnel_to_goal")

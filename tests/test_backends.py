@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 
 from deepcq import backends
 from deepcq.studies import bench, scaling
-from deepcq import run as runmod
+from deepcq.runs import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,7 +38,7 @@ def test_every_backend_has_its_benchmark_and_scaling_measurement():
 
 
 def test_the_runner_and_the_studies_import_torch_only_when_the_mlp_backend_is_used():
-    code = ("import sys, deepcq.run, deepcq.backends, deepcq.prelearning, deepcq.studies.scaling, deepcq.studies.bench, "
+    code = ("import sys, deepcq.runs.run, deepcq.backends, deepcq.prelearning, deepcq.studies.scaling, deepcq.studies.bench, "
             "deepcq.compare; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr
@@ -76,7 +76,7 @@ def test_no_two_parts_of_deepcq_import_each_other_and_no_private_name_crosses():
 
     assert [(u, v) for u in graph for v in graph[u] if reaches(v, u)] == []
     assert [(u, v, name) for u, targets in imports.items() for v, name in targets if name.startswith("_")] == []
-    assert "deepcq.neural" not in graph["deepcq.run"] and "deepcq.run" not in graph["deepcq.neural"]
+    assert "deepcq.neural" not in graph["deepcq.runs.run"] and "deepcq.runs.run" not in graph["deepcq.neural"]
 
 
 @pytest.mark.parametrize("method", ["jsq", "gpcq"])

@@ -16,7 +16,7 @@ import pytest
 
 from deepcq.studies.claims import CLAIMS_BY_KEY, load_results
 from deepcq.studies.reproduce import GAMES, GRID_METHODS, cell_config, env_overrides, is_done
-from deepcq.run import run
+from deepcq.runs.run import run
 
 ROOT = Path(__file__).resolve().parents[1]
 

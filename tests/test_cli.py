@@ -13,7 +13,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from deepcq import prelearning
-from deepcq import run as runmod
+from deepcq.runs import run as runmod
 from deepcq.methods import METHODS, THESIS_METHODS
 from deepcq.tabular import learner as tabular
 
@@ -86,7 +86,7 @@ def test_cli_run_writes_outputs_and_same_seed_is_bit_identical(tmp_path):
     ("backend=mlp backend.features=pixels", "backend.features must be one of onehot, coords, got 'pixels'"),
     ("backend=mlp backend.batch_trials=0", "backend.batch_trials must be a positive integer or null"),
     ("backend=mlp backend.batch_trials=-2", "backend.batch_trials must be a positive integer or null"),
-    ("seed=true", "seed must be an integer, got True"),  # the schema's types (deepcq/schema.py)
+    ("seed=true", "seed must be an integer, got True"),  # the schema's types (deepcq/runs/schema.py)
     ("backend=mlp backend.lr=fast", "backend.lr must be a number, got 'fast'"),
     ("backend=tabular backend.lr=0.1", "unknown config key 'backend.lr'; allowed keys of backend: name"),
 ])
@@ -210,7 +210,7 @@ def test_joblib_sweep_runs_in_parallel_dirs(tmp_path):
 def test_evaluate_prints_board_and_steps(tmp_path):
     train(tmp_path, "method=gpcq", "env=tunnel_to_goal", "experiment=quick", "trials=1", "episodes=1500",
           "prelearn.episodes=3000")
-    proc = subprocess.run([sys.executable, "-m", "deepcq.evaluate", str(tmp_path)], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "deepcq.viewers.evaluate", str(tmp_path)], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "+-+-+-+-+-+" in proc.stdout and "step 1:" in proc.stdout and "[Q_k]" in proc.stdout

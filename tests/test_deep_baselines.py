@@ -16,7 +16,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
-from deepcq import run as runmod
+from deepcq.runs import run as runmod
 from deepcq.methods import DEEP, get_method
 
 ROOT = Path(__file__).resolve().parents[1]

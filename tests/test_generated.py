@@ -14,7 +14,7 @@ from pettingzoo.test import parallel_api_test
 from deepcq.envs.generated import MAX_AGENTS, MAX_SIZE, generated_game, generated_layout, parallel_env
 from deepcq.envs.grid_env import GridParallelEnv
 from deepcq.envs.solve import distances_from, lower_bound_steps, min_joint_steps
-from deepcq.run import make_game
+from deepcq.runs.run import make_game
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = [(8, 2, "swap", 0), (8, 3, "shared", 1), (16, 4, "swap", 2), (32, 8, "shared", 3), (32, 16, "swap", 4),

@@ -13,7 +13,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq import run as runmod
+from deepcq.runs import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ("method=gpcq", "env=isr", "experiment=quick", "trials=2", "episodes=30", "prelearn.episodes=200",

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deepcq import run as runmod
+from deepcq.runs import run as runmod
 from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.methods import get_method
 from deepcq.params import PARTNERS, Params, Prelearn
@@ -194,7 +194,7 @@ def test_default_gives_the_records_of_before_the_option(game, method, digest):
 
 
 def test_default_run_equals_explicit_random_and_differs_from_nearest(tmp_path):
-    """Through :func:`deepcq.run.run`: a config without the key (an old one) and ``partner=random``
+    """Through :func:`deepcq.runs.run.run`: a config without the key (an old one) and ``partner=random``
     give identical records; ``nearest`` gives others on a game where pairs do compete."""
     base = config("method=gpcq", "env=tunnel_to_goal3", "trials=2", "episodes=300", "prelearn.episodes=1000",
                   "progress=false", f"cache_dir={tmp_path / 'cache'}")

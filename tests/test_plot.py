@@ -12,8 +12,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq import plot
-from deepcq import run as runmod
+from deepcq.viewers import plot
+from deepcq.runs import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,7 +35,7 @@ def two_runs(tmp_path_factory):
 
 def test_two_runs_give_two_labelled_curves_and_a_welch_table(two_runs, tmp_path):
     out = tmp_path / "curves.png"
-    proc = subprocess.run([sys.executable, "-m", "deepcq.plot", str(two_runs), "--out", str(out), "--block", "20"],
+    proc = subprocess.run([sys.executable, "-m", "deepcq.viewers.plot", str(two_runs), "--out", str(out), "--block", "20"],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
@@ -79,7 +79,7 @@ def test_every_metric_and_the_joint_step_axis(two_runs, tmp_path, metric):
 def test_a_directory_that_is_not_a_run_is_one_line(tmp_path):
     (tmp_path / "empty").mkdir()
     for target in (tmp_path / "empty", tmp_path / "missing"):
-        proc = subprocess.run([sys.executable, "-m", "deepcq.plot", str(target)], cwd=ROOT, capture_output=True,
+        proc = subprocess.run([sys.executable, "-m", "deepcq.viewers.plot", str(target)], cwd=ROOT, capture_output=True,
                               text=True, timeout=60)
         err = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(err) == 1 and str(target) in err[0], proc.stderr

@@ -160,7 +160,7 @@ def test_fixed_records_unchanged_and_old_runs_resume(tmp_path):
     directory whose config.yaml lacks them resumes."""
     import yaml
 
-    from deepcq import run as runmod
+    from deepcq.runs import run as runmod
     from tests.test_cli import config
 
     tiny = ("experiment=quick", "trials=2", "episodes=30", "prelearn.episodes=200", "max_steps=300",

@@ -19,8 +19,9 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq import prelearning, rundir
-from deepcq import run as runmod
+from deepcq import prelearning
+from deepcq.runs import rundir
+from deepcq.runs import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ("experiment=quick", "episodes=40", "prelearn.episodes=200", "max_steps=300", "progress=false")
@@ -112,7 +113,7 @@ def test_3_resume_refuses_a_run_directory_made_for_another_game(tmp_path):
     write_layout(layout, MAZE + ".....\n")
     with pytest.raises(runmod.ConfigError, match="made for another game"):
         runmod.run(dict(cfg, resume=True, trials=2), tmp_path / "run", log=quiet)
-    proc = subprocess.run([sys.executable, "-m", "deepcq.evaluate", str(tmp_path / "run")], cwd=ROOT,
+    proc = subprocess.run([sys.executable, "-m", "deepcq.viewers.evaluate", str(tmp_path / "run")], cwd=ROOT,
                           capture_output=True, text=True, timeout=120)
     assert "made for another game" in one_line_error(proc)
 
@@ -157,7 +158,7 @@ def test_6_a_truncated_trial_file_is_named_and_resume_reruns_that_trial(tmp_path
     reference = (d / "episodes.csv").read_bytes()
     damaged = runmod.trial_path(d, 0)
     damaged.write_bytes(damaged.read_bytes()[:100])
-    proc = subprocess.run([sys.executable, "-m", "deepcq.evaluate", str(d)], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "deepcq.viewers.evaluate", str(d)], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
     assert str(damaged) in one_line_error(proc)
     lines = []
@@ -320,7 +321,7 @@ def test_a_ctrl_c_swallowed_by_a_c_callback_is_delivered_again(monkeypatch):
     prints a traceback; the CLI's hook re-raises it in the main thread and prints nothing."""
     import types
 
-    from deepcq import cli
+    from deepcq.runs import cli
 
     shown = []
     monkeypatch.setattr(sys, "__unraisablehook__", shown.append)

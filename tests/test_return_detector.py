@@ -9,7 +9,7 @@ import pytest
 from deepcq.envs.game import maze_game
 from deepcq.methods import get_method
 from deepcq.params import Params, Prelearn
-from deepcq.run import ConfigError, check_config
+from deepcq.runs.run import ConfigError, check_config
 from deepcq.tabular import kernels
 from deepcq.tabular.learner import CQLearner, prelearn
 
@@ -160,7 +160,7 @@ def test_return_detector_headline_on_a_reduced_budget(tmp_path):
     (the page: 50 of 10,000): at collision reward -1 the reward detector opens no pair on ISR and GPCQ's
     agents bounce against each other until the cap in every last episode, while the return detector
     opens the collision pairs and finishes every one of them."""
-    from deepcq.run import load_records, run
+    from deepcq.runs.run import load_records, run
     from deepcq.studies.compare import final_steps
     from deepcq.studies.reproduce import cell_config
 

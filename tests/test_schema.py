@@ -1,4 +1,4 @@
-"""The run config's schema (deepcq/schema.py): every default defined once, in the settings dataclasses;
+"""The run config's schema (deepcq/runs/schema.py): every default defined once, in the settings dataclasses;
 the YAML files carry only what differs; types checked by the schema, for Hydra and for plain dicts."""
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ import yaml
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq import schema
+from deepcq.runs import schema
 from deepcq.envs.game import DEFAULT_REWARDS
 from deepcq.neural.config import DeepConfig, MLPConfig
 from deepcq.params import Params, Prelearn, RunSettings
-from deepcq.run import ConfigError, check_config
+from deepcq.runs.run import ConfigError, check_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

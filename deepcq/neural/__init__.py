@@ -4,7 +4,7 @@ the deep family (iql, vdn, qmix) from TorchRL's multi-agent parts.
 Public API: :class:`MLPConfig` (its settings, :mod:`deepcq.neural.config`) and, from
 :mod:`deepcq.neural.backend`, :func:`cached_prelearned_nets`, :func:`run_batch`, :func:`run_trial` and
 the rest of its ``__all__``.  Those are imported on first use, so that reading the settings (the run
-config's schema does, :mod:`deepcq.schema`) does not import torch.  See docs/neural.md.
+config's schema does, :mod:`deepcq.runs.schema`) does not import torch.  See docs/neural.md.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from deepcq import io as dio
+from deepcq.runs import io as dio
 from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.neural.config import MLPConfig

@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Callable
 
-from deepcq.rundir import run_name
+from deepcq.runs.rundir import run_name
 
 
 def thesis_tables() -> dict:

@@ -6,7 +6,7 @@
                              [backend.* overrides for the mlp runs, e.g. backend.train_every=16]
 
 Each (method, game, backend) is a normal run directory (``out/<game>/<method>-<backend>-seed0``)
-run through :func:`deepcq.run.run` with the thesis's protocol (``experiment=thesis``) and
+run through :func:`deepcq.runs.run.run` with the thesis's protocol (``experiment=thesis``) and
 ``trials`` trials; a finished one is read, not rerun.  The tabular side is read from
 ``tabular_from`` (the ``make reproduce`` outputs, 50 trials) when that cell is complete there.
 The mlp networks' prelearning runs first, once per game (cached, shared by the methods and trials).
@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import figures
-from deepcq import io as dio
+from deepcq.viewers import figures
+from deepcq.runs import io as dio
 from deepcq.studies.claims import MIN_STEPS, thesis_tables
-from deepcq.rundir import run_name
+from deepcq.runs.rundir import run_name
 from deepcq.studies.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, launch, make_executor,
                               parse_grid_args)
 
@@ -60,7 +60,7 @@ def source_dir(args: dict, method: str, game: str, backend: str) -> Path:
 
 def run_one(method: str, game: str, backend: str, trials: int, out: str, extra: list[str], cap: int) -> float:
     """Run one (method, game, backend) in this process; returns its wall seconds."""
-    from deepcq.run import run
+    from deepcq.runs.run import run
 
     cfg = cell_config(method, game, trials, [f"backend={backend}", *backend_overrides(extra, backend)], cap)
     t0 = time.perf_counter()
@@ -114,7 +114,7 @@ def backend_setting(d: Path, key: str):
     key existed, what it ran (``run.ADDED_KEYS``: e.g. the torch prelearning engine, exact ties)."""
     from omegaconf import OmegaConf
 
-    from deepcq.run import ADDED_KEYS
+    from deepcq.runs.run import ADDED_KEYS
 
     backend = OmegaConf.to_container(OmegaConf.load(d / "config.yaml")).get("backend", {})
     return backend.get(key, ADDED_KEYS[f"backend.{key}"])
@@ -193,7 +193,7 @@ def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: in
     runner's cache, so that the methods' runs on the game share it."""
     from deepcq import prelearning
     from deepcq.backends import get_backend
-    from deepcq.run import check_config
+    from deepcq.runs.run import check_config
 
     cfg = cell_config(method, game, trials, ["backend=mlp", *backend_overrides(extra, "mlp")], cap)
     g, m, params = check_config(cfg)
@@ -218,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = parse_args(argv)
-        from deepcq.run import check_config
+        from deepcq.runs.run import check_config
 
         for backend in COMPARED:  # fail early, with one line
             check_config(cell_config(args["methods"][0], args["games"][0], args["trials"],

@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import figures
-from deepcq import io as dio
+from deepcq.viewers import figures
+from deepcq.runs import io as dio
 from deepcq.methods import CQ_FAMILY, DEEP
 from deepcq.studies.claims import MIN_STEPS
 from deepcq.studies.compare import run_dir, run_one
@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = parse_args(argv)
-        from deepcq.run import check_config
+        from deepcq.runs.run import check_config
         from deepcq.studies.reproduce import cell_config
 
         check_config(cell_config(args["methods"][0], args["games"][0], args["trials"], ["backend=mlp", *args["extra"]]))

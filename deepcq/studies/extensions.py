@@ -10,7 +10,7 @@ length, ``prelearn.stop=auto``, docs/behaviour.md 4; future work 2); ``escape`` 
 ``escape=probe``, docs/behaviour.md 5; future work 4); ``detector`` (interference that changes no
 immediate reward, ``detector=return`` at three collision rewards, docs/behaviour.md 5; the thesis's issue 6).  A study is a function from the parsed
 arguments to its section; its cells are normal run directories (``out/STUDY/<game>/<method>-<setting>-seed0``)
-made by :func:`deepcq.run.run` from the configuration :func:`deepcq.studies.reproduce.cell_config` builds
+made by :func:`deepcq.runs.run.run` from the configuration :func:`deepcq.studies.reproduce.cell_config` builds
 (``experiment=thesis``, the pursuit cap :data:`deepcq.studies.reproduce.PURSUIT_MAX_STEPS`, the shared
 prelearning cache), so a finished cell is read, not rerun, and an unfinished one resumes.  Every
 invocation that ran cells is logged in ``out/extensions.json``; the section prints the invocation that
@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import io as dio
+from deepcq.runs import io as dio
 from deepcq.studies.reproduce import PURSUIT_MAX_STEPS, split_key_values
-from deepcq.rundir import run_name
+from deepcq.runs.rundir import run_name
 
 PAGE = "extensions.md"
 HEADER = """# Extensions: the thesis's future work, measured
@@ -75,7 +75,7 @@ def run_cell(study: str, method: str, game: StudyGame, setting: list[str], label
              extra: list[str]) -> tuple[str, str, str, float]:
     """Run one cell in this process: reproduce's cell of ``(method, game)`` with the study's setting."""
     from deepcq.studies.reproduce import cell_config
-    from deepcq.run import run
+    from deepcq.runs.run import run
 
     cfg = cell_config(method, game.base, game.trials(trials), [*game.env, *setting, *extra])
     t0 = time.perf_counter()
@@ -132,7 +132,7 @@ def study_cells(args: dict, study: str, settings: dict[str, list[str]]) -> tuple
 def cell_stats(d: Path) -> dict:
     """A cell's summary (docs/behaviour.md 6) with its per-trial final steps and pairs opened (all agents)."""
     from deepcq.studies.compare import final_steps
-    from deepcq.run import load_records
+    from deepcq.runs.run import load_records
 
     s = json.loads((d / "summary.json").read_text())
     pairs = [load_records(d, i)["augmented"][-1].sum() for i in range(s["trials"])]
@@ -303,7 +303,7 @@ def _prelearned(game: StudyGame, setting: list[str], extra: list[str]):
     the single-agent games they were learned on."""
     from deepcq.prelearning import cached_prelearn
     from deepcq.studies.reproduce import cell_config
-    from deepcq.run import check_config
+    from deepcq.runs.run import check_config
 
     cfg = cell_config(STOP_METHODS[0], game.base, 1, [*game.env, *setting, *extra])
     g, _, params = check_config(cfg)
@@ -426,7 +426,7 @@ def _probes(d: Path, trials: int) -> tuple[int, int, float]:
     mean steps of the probes' own episodes (those without wU)."""
     import yaml
 
-    from deepcq.run import load_records, load_tables
+    from deepcq.runs.run import load_records, load_tables
 
     length = yaml.safe_load((d / "config.yaml").read_text())["escape_probe"]
     run = kept = 0
@@ -539,7 +539,7 @@ def _far_pairs(d: Path, trials: int, game) -> tuple[int, int]:
     moves apart (maze: by the walls, :func:`deepcq.envs.solve.distances_from`; pursuit: the Manhattan
     distance of their offsets to the target, a lower bound), so that no joint step could make them meet."""
     from deepcq.envs.solve import distances_from
-    from deepcq.run import load_tables
+    from deepcq.runs.run import load_tables
     from deepcq.tabular.kernels import BY_COLLISION
 
     far = total = 0
@@ -562,7 +562,7 @@ def _far_pairs(d: Path, trials: int, game) -> tuple[int, int]:
 def detector_study(args: dict) -> str:
     """``detector=return`` against the thesis's reward detector, at three collision rewards; returns the section."""
     from deepcq.studies.reproduce import cell_config
-    from deepcq.run import check_config
+    from deepcq.runs.run import check_config
 
     settings = {_detector_label(d, c): [f"detector={d}", f"rewards.collision={c}", "save_tables=all"]
                 for c in COLLISIONS for d in DETECTORS_STUDIED}
@@ -743,7 +743,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parse_args(argv)
         from deepcq.studies.reproduce import cell_config
-        from deepcq.run import check_config
+        from deepcq.runs.run import check_config
 
         g = next(x for x in args["all_games"] if x.label == args["games"][0])  # fail early, in one line
         check_config(cell_config(args["methods"][0], g.base, 1, [*g.env, *args["extra"]]))

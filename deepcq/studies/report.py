@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import figures
+from deepcq.viewers import figures
 from deepcq.studies import report_experiments
 from deepcq.studies.claims import CLAIMS, MIN_STEPS, load_results, thesis_tables
 from deepcq.envs.game import THESIS_PURSUIT_IDS, maze_game
@@ -197,8 +197,8 @@ def write(out: Path, docs: Path) -> Path:
 
     ttg = maze_game("tunnel_to_goal")
     panels, rollouts = {}, {}
-    from deepcq.evaluate import greedy_rollout
-    from deepcq.run import load_tables
+    from deepcq.viewers.evaluate import greedy_rollout
+    from deepcq.runs.run import load_tables
 
     for m in CQ_FAMILY:
         d = cell_dir(out, m, "tunnel_to_goal")
@@ -252,7 +252,7 @@ def write(out: Path, docs: Path) -> Path:
     if notes.exists():
         lines += [notes.read_text().strip(), ""]
     page = docs / "results.md"
-    from deepcq import io as dio
+    from deepcq.runs import io as dio
 
     dio.write_text(page, "\n".join(lines) + "\n")
     return page

@@ -3,7 +3,7 @@
     python -m deepcq.reproduce [trials=50] [games=isr,cmu] [methods=cq,gpcq] [jobs=2] [pursuit_max_steps=1000]
 
 Each (method, game) cell is a normal run directory (the same one ``train.py experiment=thesis``
-writes: ``outputs/thesis/<game>/<method>-tabular-seed0``), run through :func:`deepcq.run.run`.
+writes: ``outputs/thesis/<game>/<method>-tabular-seed0``), run through :func:`deepcq.runs.run.run`.
 Cells run in parallel over the local cores (joblib processes), heaviest first; a finished cell is
 skipped when rerun and an unfinished one resumes from its finished trials.  Every invocation's wall
 time is logged in ``outputs/thesis/reproduce.json``; the report states their sum.
@@ -42,9 +42,9 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
-from deepcq import io as dio
+from deepcq.runs import io as dio
 from deepcq.methods import BASELINES, CQ_FAMILY
-from deepcq.rundir import run_name
+from deepcq.runs.rundir import run_name
 
 #: the repository's Hydra config groups (``configs/`` beside the package, as ``train.py`` reads them)
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -93,7 +93,7 @@ def is_done(run_dir: Path, trials: int) -> bool:
 
 def run_cell(method: str, game: str, trials: int, out: str, extra: list[str], pursuit_max_steps: int) -> tuple[str, str, float]:
     """Run one cell in this process (numba single-threaded)."""
-    from deepcq.run import run
+    from deepcq.runs.run import run
 
     cfg = cell_config(method, game, trials, extra, pursuit_max_steps)
     t0 = time.perf_counter()
@@ -273,7 +273,7 @@ def parse_args(argv: list[str]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parse_args(sys.argv[1:] if argv is None else argv)
-        from deepcq.run import check_config
+        from deepcq.runs.run import check_config
 
         check_config(cell_config(args["methods"][0], args["games"][0], args["trials"], args["extra"]))  # fail early
         executor = make_executor(args, "deepcq-reproduce")

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib import animation  # noqa: E402
 
 from deepcq.envs.game import Game  # noqa: E402
-from deepcq.figures import AGENT_COLOURS, draw_maze  # noqa: E402
+from deepcq.viewers.figures import AGENT_COLOURS, draw_maze  # noqa: E402
 
 
 def writer_for(path: Path, fps: int):
@@ -27,7 +27,7 @@ def writer_for(path: Path, fps: int):
 
 
 def save_rollout(path: Path, game: Game, rollout, title: str, fps: int = 3) -> int:
-    """Write ``rollout`` (a :class:`deepcq.evaluate.Rollout`) as an animation of ``steps + 1`` frames;
+    """Write ``rollout`` (a :class:`deepcq.viewers.evaluate.Rollout`) as an animation of ``steps + 1`` frames;
     returns the number of frames. Agent ``k`` is a disc in its colour, its goal a ring of that colour;
     a disc drawn with a black edge acted from an augmented table at the step that led here."""
     path = Path(path)

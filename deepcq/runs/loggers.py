@@ -15,8 +15,8 @@ import importlib.util
 import os
 from pathlib import Path
 
-from deepcq.schema import flatten
-from deepcq.rundir import LOGS
+from deepcq.runs.schema import flatten
+from deepcq.runs.rundir import LOGS
 
 #: logger name -> the package it needs (None: TorchRL alone)
 LOGGERS = {"none": None, "csv": None, "tensorboard": "tensorboard", "wandb": "wandb"}

@@ -32,6 +32,6 @@ def register() -> None:
     if not OmegaConf.has_resolver("layout_tag"):
         OmegaConf.register_new_resolver("layout_tag", layout_tag)
     if not OmegaConf.has_resolver("run_name"):
-        from deepcq.rundir import run_name
+        from deepcq.runs.rundir import run_name
 
         OmegaConf.register_new_resolver("run_name", run_name)

@@ -23,16 +23,17 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import io as dio
-from deepcq import prelearning, rundir
+from deepcq.runs import io as dio
+from deepcq import prelearning
+from deepcq.runs import rundir
 from deepcq.backends import Backend, Starts, get_backend
-from deepcq.loggers import TrialLogger, check_logger
+from deepcq.runs.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
 from deepcq.params import AUTO_FIELDS, ESCAPE_KEYS, Params, Prelearn, RunSettings
 from deepcq.results import DAMAGED, RECORD_FIELDS, TrialResult
-from deepcq.schema import check as check_schema
-from deepcq.schema import flatten
+from deepcq.runs.schema import check as check_schema
+from deepcq.runs.schema import flatten
 
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
 NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
@@ -112,7 +113,7 @@ def make_params(cfg: dict) -> Params:
 
 def check_config(cfg: dict) -> tuple[Game, Method, Params]:
     """Build and validate everything a run needs; raises ConfigError with one line.  The schema checks
-    the types (:mod:`deepcq.schema`), the settings' dataclasses the ranges, the game its layout."""
+    the types (:mod:`deepcq.runs.schema`), the settings' dataclasses the ranges, the game its layout."""
     try:
         check_schema(cfg)
         RunSettings.of(cfg)

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq import io as dio
+from deepcq.runs import io as dio
 
 LOCK_NAME = ".lock"
 GAME_STAMP = "game.json"
-LOGS = "logs"  # deepcq.loggers writes under it
+LOGS = "logs"  # deepcq.runs.loggers writes under it
 #: result files a fresh run removes before it starts (``trials/`` is emptied too)
 RESULT_FILES = ("summary.json", "episodes.csv", GAME_STAMP)
 

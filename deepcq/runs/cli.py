@@ -33,8 +33,8 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    from deepcq.run import check_config
-    from deepcq.schema import check_types
+    from deepcq.runs.run import check_config
+    from deepcq.runs.schema import check_types
 
     config_dir = str(Path(config_dir).resolve())
     multirun = any(a in ("-m", "--multirun") for a in argv)
@@ -76,7 +76,7 @@ def _override_values(cfg, overrides: list[str]) -> dict:
 
 def _check_run_dir(run_dir: Path) -> None:
     """The run directory can be made and is not held by another run (before Hydra writes into it)."""
-    from deepcq import rundir
+    from deepcq.runs import rundir
 
     problem = rundir.creatable(run_dir)
     if problem:
@@ -89,7 +89,7 @@ def _check_run_dir(run_dir: Path) -> None:
 def _one_line(exc: Exception, config_dir: str, overrides: list[str]) -> str:
     from omegaconf.errors import ValidationError
 
-    from deepcq.schema import SCHEMA_SUFFIX, one_line
+    from deepcq.runs.schema import SCHEMA_SUFFIX, one_line
 
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     msg = lines[0] if lines else type(exc).__name__

@@ -10,7 +10,7 @@ for ``mlp``).  The YAML files under ``configs/`` carry only what differs from th
 The schema checks types: Hydra refuses ``p_th=abc`` or ``seed=true`` while composing, and
 :func:`check` does the same for a config given as a plain dict; both say so in one line
 (:func:`one_line`).  Ranges and choices, which a schema cannot express, are the dataclasses' own
-checks, run when the run builds them (:func:`deepcq.run.check_config`).
+checks, run when the run builds them (:func:`deepcq.runs.run.check_config`).
 """
 
 from __future__ import annotations

@@ -14,3 +14,18 @@ _resolvers.register()
 from deepcq.runs import schema as _schema  # noqa: E402 - after the environment above: it imports the settings
 
 _schema.register()
+
+#: the Python API (deepcq/api.py, docs/api.md), imported on first use so that ``import deepcq`` stays light
+_API = ("train", "load_run", "load_policy", "Run", "Policy", "ConfigError")
+
+
+def __getattr__(name: str):
+    if name in _API:
+        from deepcq import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *_API])

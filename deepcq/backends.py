@@ -156,7 +156,10 @@ def _mlp_trials(game, method, params, settings, seeds, starts, progress):
 
 
 def _mlp_write_trial(path: Path, records: dict, tables: dict) -> None:
-    dio.torch_save(path.with_suffix(".pt"), tables)  # tensors and state dicts
+    from deepcq.neural.checkpoint import with_architecture
+
+    # tensors, state dicts and what rebuilding the networks needs (docs/api.md)
+    dio.torch_save(path.with_suffix(".pt"), with_architecture(tables, path))
     dio.savez(path, **records)
 
 

@@ -53,10 +53,13 @@ class Backend:
     #: ``prelearn(game, params, settings, seed, cache_dir, pre) -> start``: what a CQ-family trial of
     #: ``seed`` starts from, given the tabular prelearned tables ``pre`` of that seed (cached in ``cache_dir``)
     prelearn: Callable[[Game, Params, Any, int, Path | None, Prelearned], Any]
-    #: ``trials(game, method, params, settings, seeds, starts, progress)``: yields ``(trial, TrialResult)``
-    #: for every ``trial: seed`` of ``seeds`` as it finishes; ``starts`` (None for the baselines) gives
-    #: each trial's start; ``progress(n)`` is called as episodes finish
-    trials: Callable[[Game, Method, Params, Any, dict[int, int], Starts | None, Callable | None],
+    #: ``trials(game, method, params, settings, seeds, starts, progress, checkpoints)``: yields
+    #: ``(trial, TrialResult)`` for every ``trial: seed`` of ``seeds`` as it finishes; ``starts`` (None for
+    #: the baselines) gives each trial's start; ``progress(n)`` is called as episodes finish;
+    #: ``checkpoints`` (a :class:`deepcq.runs.checkpoint.Checkpoints`, or None: none kept) is where a trial
+    #: (or a batch trained together) saves its state mid-way and, when one is there, resumes from it with
+    #: the records and tables of an uninterrupted run; it also hands live records to its ``on_records``
+    trials: Callable[[Game, Method, Params, Any, dict[int, int], Starts | None, Callable | None, Any],
                      Iterator[tuple[int, TrialResult]]]
     #: ``write_trial(path, records, tables)``: a finished trial's files: ``records`` in ``path`` (``.npz``),
     #: written last since that file marks the trial finished, and the learned ``tables`` in it or beside it
@@ -98,14 +101,27 @@ def _tabular_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned) 
     return pre  # the tables are the start
 
 
-def _tabular_trials(game, method, params, settings: TabularSettings, seeds, starts, progress):
-    """One trial at a time."""
+def _tabular_trials(game, method, params, settings: TabularSettings, seeds, starts, progress, checkpoints=None):
+    """One trial at a time, each checkpointed under ``trial_NNN``."""
+    from deepcq.runs.checkpoint import NO_SLOT
     from deepcq.tabular import learner as tabular
 
     for i, seed in seeds.items():
         pre = starts(seed) if starts is not None else None
+        slot = NO_SLOT
+        if checkpoints is not None:
+            key, identity = f"trial_{i:03d}", _identity("tabular", method, params, [i], [seed])
+            slot = checkpoints.slot(key, identity, checkpoints.load(key, identity))
         yield i, tabular.run_trial(game, method, params, seed, pre=pre, progress=progress,
-                                   memory_limit=settings.memory_limit)
+                                   memory_limit=settings.memory_limit, slot=slot)
+        slot.raise_if_interrupted()  # a Ctrl-C held back during the trial's last chunk
+
+
+def _identity(backend: str, method: Method, params: Params, trials: list[int], seeds: list[int]) -> dict:
+    """What a checkpoint holds: it is used only for the same trials, seeds and budget (the runner
+    refuses a resume with other settings already)."""
+    return {"backend": backend, "method": method.name, "episodes": params.budget(method.family),
+            "trials": [int(t) for t in trials], "seeds": [int(s) for s in seeds]}
 
 
 def _tabular_write_trial(path: Path, records: dict, tables: dict) -> None:
@@ -130,29 +146,62 @@ def _mlp_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned):
     return pre, neural.cached_prelearned_nets(game, params, settings, seed, cache_dir, pre)
 
 
-def _mlp_trials(game, method, params, settings, seeds, starts, progress):
+def _mlp_trials(game, method, params, settings, seeds, starts, progress, checkpoints=None):
     """Every method in batches of ``batch_trials`` trials trained together (all of them when not set):
-    the CQ family, the baselines (independent, JSQ, JSAQ) and the deep family (iql, vdn, qmix)."""
+    the CQ family, the baselines (independent, JSQ, JSAQ) and the deep family (iql, vdn, qmix).  A batch
+    with a checkpoint (of trials of ``seeds``) resumes first, as the batch it was; the other trials are
+    batched anew."""
     from deepcq import neural
+    from deepcq.runs.checkpoint import NO_SLOT, batch_key
 
-    trials = list(seeds)
-    size = settings.batch_trials or len(trials)
-    for begin in range(0, len(trials), size):
-        batch = trials[begin:begin + size]
-        batch_seeds = [seeds[i] for i in batch]
+    batches = []  # (the batch's trials, its slot)
+    remaining = list(seeds)
+    for key in checkpoints.keys("batch_") if checkpoints is not None else ():
+        found = checkpoints.load_any(key)
+        if found is None:
+            continue
+        identity, state = found
+        members = identity["trials"]
+        wanted = [t for t in members if t in remaining]
+        if not wanted or identity != _identity("mlp", method, params, members, [seeds.get(t, s) for t, s in
+                                                                                 zip(members, identity["seeds"])]):
+            continue  # of trials finished since (or of another budget): trial_done retires it
+        batches.append((members, checkpoints.slot(key, identity, state)))
+        remaining = [t for t in remaining if t not in members]
+    size = settings.batch_trials or len(remaining) or 1
+    for begin in range(0, len(remaining), size):
+        batch = remaining[begin:begin + size]
+        slot = NO_SLOT
+        if checkpoints is not None:
+            identity = _identity("mlp", method, params, batch, [seeds[i] for i in batch])
+            slot = checkpoints.slot(batch_key("batch", batch), identity)
+        batches.append((batch, slot))
+    for batch, slot in batches:
+        batch_seeds = slot.identity["seeds"] if slot.active else [seeds[i] for i in batch]
         if method.family == "deep":
-            results = neural.run_deep_batch(game, method, params, batch_seeds, settings, progress=progress)
+            results = neural.run_deep_batch(game, method, params, batch_seeds, settings, progress=progress, slot=slot)
         elif not method.prelearns:
-            results = neural.run_baseline_batch(game, method, params, batch_seeds, settings, progress=progress)
+            results = neural.run_baseline_batch(game, method, params, batch_seeds, settings, progress=progress,
+                                                slot=slot)
         else:
             if starts.shared is not None:
                 pres, nets = [starts.shared[0]], [starts.shared[1]]
             else:
                 pres, nets = zip(*(starts(s) for s in batch_seeds))
                 pres, nets = list(pres), list(nets)
-            results = neural.run_batch(game, method, params, batch_seeds, settings, pres, nets, progress=progress)
+            results = neural.run_batch(game, method, params, batch_seeds, settings, pres, nets, progress=progress,
+                                       slot=slot)
+        wanted = {i for i in batch if i in seeds}
         for b, result in results:
-            yield batch[b], result
+            if batch[b] in wanted:  # a resumed batch's trial that finished since its checkpoint: written already
+                wanted.discard(batch[b])
+                yield batch[b], result
+            if not wanted:
+                break
+        results.close()
+        slot.raise_if_interrupted()
+        if checkpoints is not None:
+            checkpoints.discard(slot.key)
 
 
 def _mlp_write_trial(path: Path, records: dict, tables: dict) -> None:

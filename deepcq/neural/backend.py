@@ -19,6 +19,7 @@ from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
 from deepcq.prelearning import game_digest, warn_damaged_cache
 from deepcq.results import Prelearned, TrialResult
+from deepcq.runs.checkpoint import NO_SLOT, Slot
 from deepcq.tabular.learner import prelearn
 
 __all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq",
@@ -120,18 +121,18 @@ def build_batch(game: Game, method: Method, params: Params, seeds: list[int], co
 
 def run_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
               pres: list[Prelearned] | None = None, nets: list[PrelearnedNets] | None = None,
-              episodes: int | None = None, progress=None):
+              episodes: int | None = None, progress=None, slot: Slot = NO_SLOT):
     """The trials ``seeds`` of a CQ-family method trained together; yields ``(i, TrialResult)`` as
-    trial ``seeds[i]`` finishes (see :meth:`BatchedCQ.train`)."""
+    trial ``seeds[i]`` finishes (see :meth:`BatchedCQ.train`; ``slot``: its checkpoints)."""
     episodes = params.budget(method.family) if episodes is None else episodes
     learner, nets = build_batch(game, method, params, seeds, config, pres, nets)
-    for b, result in learner.train(episodes, progress=progress):
+    for b, result in learner.train(episodes, progress=progress, slot=slot):
         result.tables["prelearn_steps"] = torch.from_numpy(np.ascontiguousarray(nets[b if len(nets) > 1 else 0].steps))
         yield b, result
 
 
 def run_baseline_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
-                       episodes: int | None = None, progress=None):
+                       episodes: int | None = None, progress=None, slot: Slot = NO_SLOT):
     """The trials ``seeds`` of a baseline (independent, JSQ, JSAQ) trained together; yields
     ``(i, TrialResult)`` as trial ``seeds[i]`` finishes (:class:`deepcq.neural.batched_dqn.BatchedDQN`)."""
     from deepcq.neural.batched_dqn import MODES, BatchedDQN
@@ -140,11 +141,11 @@ def run_baseline_batch(game: Game, method: Method, params: Params, seeds: list[i
     episodes = params.budget(method.family) if episodes is None else episodes
     device = setup_torch(config, seeds[0])
     learner = BatchedDQN(game, MODES[method.family], config, params.gamma, params.epsilon, seeds, device)
-    yield from learner.train(episodes, progress=progress)
+    yield from learner.train(episodes, progress=progress, slot=slot)
 
 
 def run_deep_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,
-                   episodes: int | None = None, progress=None):
+                   episodes: int | None = None, progress=None, slot: Slot = NO_SLOT):
     """The trials ``seeds`` of a deep method (iql, vdn, qmix) trained together; yields ``(i, TrialResult)``
     as trial ``seeds[i]`` meets its budget (:func:`deepcq.neural.marl_trial.run_deep_batch`).  With
     ``backend.deep.frames: cq`` each trial's budget is the frames tabular GPCQ spends with its seed (kept as
@@ -153,10 +154,13 @@ def run_deep_batch(game: Game, method: Method, params: Params, seeds: list[int],
 
     episodes = params.budget(method.family) if episodes is None else episodes
     frames = config.deep.frames
-    fair = [cq_frames(game, params, s) for s in seeds] if frames == "cq" else [frames] * len(seeds)
+    if slot.state is not None and frames == "cq":  # the budgets the checkpointed batch ran to
+        fair = slot.state["fair"]
+    else:
+        fair = [cq_frames(game, params, s) for s in seeds] if frames == "cq" else [frames] * len(seeds)
     cap = config.deep.frames_cap
     budgets = [b if b is None or cap is None else min(b, cap) for b in fair]
-    for i, result in run(game, method, seeds, config, episodes, budgets, progress):
+    for i, result in run(game, method, seeds, config, episodes, budgets, progress, slot, {"fair": fair}):
         if frames == "cq":
             result.tables["fair_frames"] = torch.tensor(fair[i])  # before the cap, for the page
         yield i, result

@@ -154,6 +154,9 @@ class BatchedCQ(TrialBatch):
         if self.cuda:
             self._views()
 
+    def _restored(self) -> None:
+        self._views()
+
     def _push(self) -> None:
         if self.cuda:
             with torch.no_grad():

@@ -75,6 +75,10 @@ class BatchedDQN(TrialBatch):
         self.cuda = torch.device(device).type == "cuda"
         self._pull()
 
+    def _restored(self) -> None:
+        self.sync.online, self.sync.target = [self.net.flat], [self.tgt.flat]
+        self._pull()
+
     def _pull(self) -> None:
         """The weights the compiled loop reads: the trained tensor itself on the CPU, a host copy on a GPU."""
         self.h_w = (self.net.flat.detach().cpu() if self.cuda else self.net.flat.detach()).numpy()

@@ -11,6 +11,7 @@ records are the last ``episodes`` of them, so every trial has as many records as
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -25,7 +26,8 @@ from deepcq.methods import Method
 from deepcq.neural.config import MLPConfig
 from deepcq.neural.marl import A, build
 from deepcq.neural.subnormals import flushing_subnormals
-from deepcq.results import TrialResult
+from deepcq.results import RECORD_FIELDS, TrialResult
+from deepcq.runs.checkpoint import NO_SLOT, Slot
 
 #: the batch entries the losses read (observations are rebuilt from ``state_index`` by the networks)
 REPLAY_KEYS = [(A, "state_index"), (A, "terminated"), (A, "action"), "terminated",
@@ -95,7 +97,7 @@ def cq_frames(game: Game, params, seed: int) -> int:
 
 
 def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConfig, episodes: int,
-                   budgets: list[int | None], progress=None):
+                   budgets: list[int | None], progress=None, slot: Slot = NO_SLOT, extra: dict | None = None):
     """The trials ``seeds`` of ``method`` (family ``deep``) on ``game``, trained together with the settings
     ``config.deep``; yields ``(i, TrialResult)`` as trial ``seeds[i]`` meets its budget.
 
@@ -105,7 +107,11 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
     (:class:`deepcq.neural.marl.PerTrialGreedy`).  The copies of every trial are one env and one
     collector, and one loss trains all the networks (:mod:`deepcq.neural.seed_stack`).  A trial that has
     met its budget goes on learning with the others until the last one has (its results are those of
-    when it met it)."""
+    when it met it).
+
+    ``slot``: checkpoints after every collector batch (:func:`capture`, with ``extra`` beside it);
+    resumed from ``slot.state`` when it has one, on a collector built anew whose env and carried
+    observation are put back."""
     from deepcq.neural.learner import setup_torch
 
     deep, S, E = config.deep, len(seeds), config.deep.envs
@@ -129,38 +135,105 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
                                 batch_size=deep.batch_size, generator=torch.Generator().manual_seed(seed))
                    for seed in seeds]
         logs = [EpisodeLog(E, game.n_agents) for _ in seeds]
-        frames = updates = 0
-        reported = [0] * S
-        done: set[int] = set()
+        loop = {"frames": 0, "updates": 0, "reported": [0] * S, "done": set(), "spent": 0.0}
+        if slot.state is not None:
+            loop = restore(slot.state["deep"], env, collector, parts, replays, logs)
+        t0 = time.perf_counter() - loop["spent"]
+        reported, done = loop["reported"], loop["done"]
+        batches = iter(collector)
         with flushing_subnormals():
             try:
-                for batch in collector:
-                    frames += batch.numel() // S  # each trial's
-                    finished = [logs[s].add(batch[s * E:(s + 1) * E]) for s in range(S)]
-                    for s in range(S):
-                        replays[s].extend(batch[s * E:(s + 1) * E].reshape(-1).select(*REPLAY_KEYS))
-                    if len(replays[0]) >= deep.batch_size:
-                        for _ in range(deep.updates_per_batch):
-                            parts.train_step(torch.cat([r.sample() for r in replays]), deep.grad_clip)
-                            updates += 1
-                    parts.greedy.step([batch.numel() // S] * S if in_frames else finished)
-                    for s in range(S):
-                        got = min(len(logs[s].records), episodes)
-                        if progress is not None and got > reported[s]:
-                            progress(got - reported[s])
-                        reported[s] = got
-                        if s not in done and got >= episodes and (not by_frames or frames >= budgets[s]):
-                            done.add(s)
-                            records = logs[s].records[-episodes:] if by_frames else logs[s].records[:episodes]
-                            tables = {**parts.tables(s), "frames": torch.tensor(frames), "budget": torch.tensor(budgets[s] or 0),
-                                      "updates": torch.tensor(updates), **logs[s].curve()}
-                            yield s, trial_result(records, game.n_agents, tables, time.perf_counter() - t0)
-                    if len(done) == S:
-                        break
+                while len(done) < S:
+                    if slot.active:  # a consistent point: the last batch collected, learned from, reported
+                        loop["spent"] = time.perf_counter() - t0
+                        for s in range(S):
+                            slot.records(s, lambda: _records(logs[s].records[:episodes], game.n_agents))
+                        slot.boundary(lambda: {"deep": capture(loop, env, collector, parts, replays, logs),
+                                               **(extra or {})},
+                                      lambda: {s: reported[s] for s in range(S) if s not in done}, episodes)
+                    met = []
+                    with slot.atomic():
+                        batch = next(batches)
+                        loop["frames"] += batch.numel() // S  # each trial's
+                        frames = loop["frames"]
+                        finished = [logs[s].add(batch[s * E:(s + 1) * E]) for s in range(S)]
+                        for s in range(S):
+                            replays[s].extend(batch[s * E:(s + 1) * E].reshape(-1).select(*REPLAY_KEYS))
+                        if len(replays[0]) >= deep.batch_size:
+                            for _ in range(deep.updates_per_batch):
+                                parts.train_step(torch.cat([r.sample() for r in replays]), deep.grad_clip)
+                                loop["updates"] += 1
+                        parts.greedy.step([batch.numel() // S] * S if in_frames else finished)
+                        for s in range(S):
+                            got = min(len(logs[s].records), episodes)
+                            if progress is not None and got > reported[s]:
+                                progress(got - reported[s])
+                            reported[s] = got
+                            if s not in done and got >= episodes and (not by_frames or frames >= budgets[s]):
+                                done.add(s)
+                                records = logs[s].records[-episodes:] if by_frames else logs[s].records[:episodes]
+                                tables = {**parts.tables(s), "frames": torch.tensor(frames),
+                                          "budget": torch.tensor(budgets[s] or 0),
+                                          "updates": torch.tensor(loop["updates"]), **logs[s].curve()}
+                                met.append((s, trial_result(records, game.n_agents, tables, time.perf_counter() - t0)))
+                    yield from met
+                slot.raise_if_interrupted()
             finally:
                 collector.shutdown()
     finally:
         torch.set_num_threads(threads)
+
+
+def _records(records: list[tuple], n_agents: int) -> dict:
+    r = trial_result(records, n_agents, {}, 0.0)
+    return {f: getattr(r, f) for f in RECORD_FIELDS}
+
+
+#: the arrays of :class:`~deepcq.envs.torchrl_env.GridTorchEnv` that hold its copies' state
+ENV_STATE = ("pos", "active", "target", "t", "status", "term_agent", "collided", "_start_pos", "_start_target")
+
+
+def capture(loop: dict, env, collector, parts, replays, logs) -> dict:
+    """A deep batch's state between collector batches (references: saved at once): the env's copies and
+    placement streams, the observation the collector carries into its next batch and its counters, every
+    network, target, optimiser, exploration module and stream, the replays with their generators, the
+    episode logs, the loop's counters and torch's generator."""
+    return {
+        "loop": loop, "torch_rng": torch.get_rng_state(),
+        "env": {k: getattr(env, k) for k in ENV_STATE}, "env_rngs": [g.bit_generator.state for g in env._rngs],
+        "carrier": collector._carrier, "frames": collector._frames, "iter": collector._iter,
+        "traj_pool": collector._traj_pool.state_dict() if collector.track_traj_ids else None,
+        "loss": parts.loss.state_dict(), "explore": parts.explore.state_dict(),
+        "optimizer": parts.optimizer.state_dict(), "greedy_streams": list(parts.greedy.states),
+        "updater": {k: v for k, v in vars(parts.updater).items() if isinstance(v, (bool, int, float))},
+        "replays": [r.state_dict() for r in replays], "logs": [dict(vars(log)) for log in logs],
+    }
+
+
+def restore(saved: dict, env, collector, parts, replays, logs) -> dict:
+    """Put :func:`capture`'s ``saved`` back into a batch built anew with the same settings; returns the
+    loop's counters."""
+    for k in ENV_STATE:
+        np.copyto(getattr(env, k), saved["env"][k])
+    for g, state in zip(env._rngs, saved["env_rngs"]):
+        g.bit_generator.state = state
+    collector._carrier = saved["carrier"].clone()
+    collector._frames, collector._iter = saved["frames"], saved["iter"]
+    if saved["traj_pool"] is not None:
+        collector._traj_pool.load_state_dict(saved["traj_pool"])
+    parts.loss.load_state_dict(saved["loss"])
+    parts.explore.load_state_dict(saved["explore"])
+    parts.optimizer.load_state_dict(saved["optimizer"])
+    parts.greedy.states[:] = [s.clone() for s in saved["greedy_streams"]]
+    vars(parts.updater).update(saved["updater"])
+    for r, state in zip(replays, saved["replays"]):
+        r.load_state_dict(state)
+    for log, state in zip(logs, saved["logs"]):
+        vars(log).update({k: (v.clone() if isinstance(v, torch.Tensor) else copy.deepcopy(v)) for k, v in state.items()})
+    torch.set_rng_state(saved["torch_rng"])
+    loop = dict(saved["loop"])
+    loop["reported"], loop["done"] = list(loop["reported"]), set(loop["done"])
+    return loop
 
 
 def run_deep_trial(game: Game, method: Method, seed: int, config: MLPConfig, episodes: int,

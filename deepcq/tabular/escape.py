@@ -29,6 +29,7 @@ import numpy as np
 from scipy import stats
 
 from deepcq.results import RECORD_FIELDS, TrialResult
+from deepcq.runs.checkpoint import NO_SLOT, Slot
 
 ALPHA = 0.05
 
@@ -61,36 +62,65 @@ def shorter(after: np.ndarray, before: np.ndarray) -> bool:
     return bool(np.isfinite(p) and p < ALPHA)
 
 
-def train_with_probes(learner, episodes: int, chunk: int = 500, progress=None) -> tuple[TrialResult, ProbeLog]:
+def train_with_probes(learner, episodes: int, chunk: int = 500, progress=None,
+                      slot: Slot = NO_SLOT) -> tuple[TrialResult, ProbeLog]:
     """``learner.train(episodes)`` with the probes of :func:`probe_starts`; returns the records of all
-    ``episodes`` and the probes' log."""
+    ``episodes`` and the probes' log.  ``slot``: checkpoints between chunks (:mod:`deepcq.runs.checkpoint`),
+    which hold where the schedule is, the records so far and, during a probe, the state it may go
+    back to; resumed from ``slot.state`` when it has one."""
     params = learner.params
     starts = probe_starts(episodes, params.escape_after, params.escape_probe, params.escape_window)
     with_wu, without_wu = learner.method, dataclasses.replace(learner.method, update_unaugmented=False)
-    parts, log, done, t0 = [], ProbeLog(), 0, time.perf_counter()
-
-    def run(n: int, method) -> None:
-        nonlocal done
-        learner.method = method
-        parts.append(learner.train(n, chunk=chunk, progress=progress))
-        done += n
-
+    # the schedule: Q_k-updating stretches, and each probe's episodes without wU then its window with wU
+    segments, at_end = [], 0
     for at in starts:
-        run(at - done, with_wu)
-        steps = np.concatenate([p.steps for p in parts])
-        before = steps[-params.escape_window:]
-        saved = copy.deepcopy(learner.state)
-        learner.state.q[:] = learner.prelearned_q
-        run(params.escape_probe, without_wu)
-        run(params.escape_window, with_wu)
-        keep = shorter(parts[-1].steps, before)
-        if not keep:
-            saved.ep[:] = learner.state.ep  # the episode count goes on
-            learner.state = saved
-        log.starts.append(at)
-        log.kept.append(keep)
-    run(episodes - done, with_wu)
+        segments += [("wu", at - at_end), ("probe", params.escape_probe), ("window", params.escape_window)]
+        at_end = at + params.escape_probe + params.escape_window
+    segments.append(("wu", episodes - at_end))
+    ctx = {"segment": 0, "parts": [], "saved": None, "before": None, "log": ProbeLog(), "inner": None,
+           "spent": 0.0}
+    if slot.state is not None:
+        ctx = slot.state["probes"]
+        learner.restore(slot.state["learner"])
+    parts, log = ctx["parts"], ctx["log"]
+    t0 = time.perf_counter() - ctx["spent"]
+
+    def boundary(inner: dict | None) -> None:
+        """Between chunks (``inner``: the train call's progress) or between segments (None)."""
+        cut = [] if inner is None else [inner["out"][i][: inner["done"]] for i in range(len(RECORD_FIELDS))]
+        slot.records(0, lambda: {f: np.concatenate([p[f] for p in parts] + cut[i:i + 1])
+                                 for i, f in enumerate(RECORD_FIELDS)})
+        done = sum(len(p["steps"]) for p in parts) + (0 if inner is None else inner["done"])
+        slot.boundary(lambda: {"learner": learner.capture(),
+                               "probes": {**ctx, "inner": inner, "spent": time.perf_counter() - t0}},
+                      lambda: {0: done}, episodes)
+
+    for i in range(ctx["segment"], len(segments)):
+        kind, n = segments[i]
+        resume, ctx["inner"], ctx["segment"] = ctx["inner"], None, i
+        if kind == "probe" and resume is None:
+            steps = np.concatenate([p["steps"] for p in parts])
+            ctx["before"] = steps[-params.escape_window:]
+            ctx["saved"] = copy.deepcopy(learner.state)
+            learner.state.q[:] = learner.prelearned_q
+        learner.method = without_wu if kind == "probe" else with_wu
+        result = learner.train(n, chunk=chunk, progress=progress, boundary=boundary if slot.active else None,
+                               resume=resume, hold=slot.atomic)
+        parts.append({f: getattr(result, f) for f in RECORD_FIELDS})
+        if kind == "window":
+            keep = shorter(parts[-1]["steps"], ctx["before"])
+            if not keep:
+                saved = ctx["saved"]
+                saved.ep[:] = learner.state.ep  # the episode count goes on
+                learner.state = saved
+            ctx["saved"] = None
+            log.starts.append(len(np.concatenate([p["steps"] for p in parts])) - params.escape_probe
+                              - params.escape_window)
+            log.kept.append(keep)
+        if slot.active and i + 1 < len(segments):
+            ctx["segment"] = i + 1
+            boundary(None)
     learner.method = with_wu
-    records = {f: np.concatenate([getattr(p, f) for p in parts]) for f in RECORD_FIELDS}
+    records = {f: np.concatenate([p[f] for p in parts]) for f in RECORD_FIELDS}
     tables = {**learner.state.tables(), "probes": np.array(list(zip(log.starts, log.kept)), np.int64).reshape(-1, 2)}
     return TrialResult(**records, tables=tables, wall_s=time.perf_counter() - t0), log

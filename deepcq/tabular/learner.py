@@ -6,6 +6,7 @@ loops return when a sparse table needs more rows; the driver grows it and lets t
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 
@@ -15,7 +16,8 @@ from deepcq.detector import t_threshold
 from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.params import DEFAULT_MEMORY_LIMIT, Params, Prelearn
-from deepcq.results import Prelearned, TrialResult
+from deepcq.results import RECORD_FIELDS, Prelearned, TrialResult
+from deepcq.runs.checkpoint import CHUNK_MAX_S, NO_SLOT, Slot
 from deepcq.tabular import convergence, kernels, sparse
 
 
@@ -23,14 +25,14 @@ from deepcq.tabular import convergence, kernels, sparse
 PRELEARN_CHUNK = 2_000
 
 
-def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
+def prelearn(game: Game, params: Prelearn, seed: int, progress=None) -> Prelearned:
     """Each agent alone in its single-agent game (pursuit: one shared run, random placements).
 
     ``stop=fixed`` (the thesis) runs ``params.episodes`` in calls of :data:`PRELEARN_CHUNK`; ``auto`` runs chunks of
     ``check_every`` episodes on the same tables and random stream until :mod:`deepcq.tabular.convergence`
     says they have converged, at most ``episodes``.  Agents are prelearned one after the other, each
     stopping on its own tables; ``steps`` is padded with 0 past an agent's last episode
-    (:attr:`Prelearned.episodes_run`)."""
+    (:attr:`Prelearned.episodes_run`).  ``progress(n)`` is called as episodes finish."""
     window = params.window
     runs = [game.single_agent(0)] if game.kind == "pursuit" else [game.single_agent(k) for k in range(game.n_agents)]
     kernels.seed_rng(seed)
@@ -45,6 +47,8 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
             # episodes (the chunks continue the same tables and random stream: the same result)
             for at in range(0, params.episodes, PRELEARN_CHUNK):
                 _prelearn_episodes(single, params, min(PRELEARN_CHUNK, params.episodes - at), q, buf, count, st[at:])
+                if progress is not None:
+                    progress(min(PRELEARN_CHUNK, params.episodes - at))
         else:
             monitor = convergence.Monitor(single, window, params.stable_checks)
             done = 0
@@ -52,6 +56,8 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
                 chunk = min(params.check_every, params.episodes - done)
                 _prelearn_episodes(single, params, chunk, q, buf, count, st[done:])
                 done += chunk
+                if progress is not None:
+                    progress(chunk)
                 if monitor.check(q, count):
                     break
             st = st[:done]
@@ -71,6 +77,19 @@ def prelearn(game: Game, params: Prelearn, seed: int) -> Prelearned:
     longest = max(len(st) for st in steps)
     steps = [np.pad(st, (0, longest - len(st))) for st in steps]
     return Prelearned(np.stack(qs), np.stack(ers), np.stack(ns), np.stack(steps))
+
+
+def rng_state():
+    """numba's global random stream (the compiled loops' ``np.random``), as a picklable value."""
+    from numba import _helperlib
+
+    return _helperlib.rnd_get_state(_helperlib.rnd_get_np_state_ptr())
+
+
+def set_rng_state(state) -> None:
+    from numba import _helperlib
+
+    _helperlib.rnd_set_state(_helperlib.rnd_get_np_state_ptr(), state)
 
 
 def _prelearn_episodes(single: Game, params: Prelearn, episodes: int, q, buf, count, steps_out) -> None:
@@ -195,44 +214,54 @@ class CQLearner:
         row = sparse.lookup(st.aug_keys, st.aug_rows, kernels.aug_key(k, s_k, s_l, self.game.n_states))
         return None if row < 0 else st.aug_q[row]
 
-    def train(self, episodes: int, chunk: int = 500, progress=None, trace_episode: int = -1) -> TrialResult:
+    def capture(self) -> dict:
+        """The learner's state for a checkpoint (references; saved at once): its tables and windows and
+        numba's random stream."""
+        return {"state": dict(vars(self.state)), "rng": rng_state(), "seeded": self._seeded}
+
+    def restore(self, saved: dict) -> None:
+        """Continue from :meth:`capture`'s ``saved`` (restored just before the loop goes on)."""
+        self.state.__dict__.update(saved["state"])
+        self._seeded = saved["seeded"]
+        set_rng_state(saved["rng"])
+
+    def train(self, episodes: int, chunk: int = 500, progress=None, trace_episode: int = -1, boundary=None,
+              resume: dict | None = None, hold=contextlib.nullcontext) -> TrialResult:
         """Run ``episodes`` more episodes; returns their records.  With ``trace_episode`` (counted from
         the first of these), that episode is traced step by step into :attr:`trace`, with no change to
-        the random draws or the records."""
+        the random draws or the records.  ``boundary(inner)``: called between chunks with this call's
+        progress (``inner``, references; with the learner's :meth:`capture` it is a checkpoint), which
+        ``resume`` continues from (the learner restored first); the chunk is halved while one takes
+        over :data:`~deepcq.runs.checkpoint.CHUNK_MAX_S` (chunks do not change a result).  ``hold()``:
+        the context each chunk runs in (:meth:`~deepcq.runs.checkpoint.Slot.atomic` holds Ctrl-C back)."""
         game, method, params, st = self.game, self.method, self.params, self.state
         trace = EpisodeTrace.empty(game.n_agents, game.max_steps if trace_episode >= 0 else 0)  # untraced: no rows
         if not self._seeded:
             kernels.seed_rng(self.seed)
             self._seeded = True
         n = game.n_agents
-        out = _outputs(episodes, n)
-        base = int(st.ep[kernels.EP_INDEX])
-        st.ep[kernels.EP_INDEX] = 0
+        if resume is None:
+            out = _outputs(episodes, n)
+            base = int(st.ep[kernels.EP_INDEX])
+            st.ep[kernels.EP_INDEX] = 0
+            used_before, done, spent = int(st.aug_used[0]), 0, 0.0
+        else:
+            out, base, used_before, done, spent = (resume[k] for k in ("out", "base", "used_before", "done", "spent"))
         start_cells = game.starts if len(game.starts) else np.zeros(n, np.int64)
-        used_before = int(st.aug_used[0])
-        t0 = time.perf_counter()
-        done = 0
+        t0 = time.perf_counter() - spent
         while done < episodes:
             end = min(episodes, done + chunk)
-            while True:
-                status = kernels.cq_run(
-                    game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals, game.target,
-                    game.random_placement, game.rewards, game.max_steps,
-                    method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
-                    params.epsilon, params.alpha, params.gamma, self.t_crit, end, params.partner_code,
-                    self.det_q, self.det_mu, self.det_effect,
-                    st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
-                    st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
-                    st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,
-                    st.ep, st.pos, st.active, st.prev_s, st.ret, *out,
-                    trace_episode, trace.cells, trace.info, trace.reward,
-                )
-                if status == kernels.FINISHED:
-                    break
-                st.grow(status)
+            t_chunk = time.perf_counter()
+            with hold():
+                self._chunk(end, start_cells, out, trace_episode, trace)
             if progress is not None:
                 progress(end - done)
             done = end
+            if boundary is not None and done < episodes:
+                if time.perf_counter() - t_chunk > CHUNK_MAX_S:
+                    chunk = max(1, chunk // 2)
+                boundary({"out": out, "base": base, "used_before": used_before, "done": done,
+                          "spent": time.perf_counter() - t0})
         st.ep[kernels.EP_INDEX] = base + episodes
         # the loop numbers episodes from 0 within this call: make "episode opened" absolute
         st.aug_meta[used_before : st.aug_used[0], 4] += base
@@ -240,17 +269,47 @@ class CQLearner:
             self.trace = trace.cut(int(out[0][trace_episode]))
         return TrialResult(*out, tables=st.tables(), wall_s=time.perf_counter() - t0)
 
+    def _chunk(self, end: int, start_cells, out, trace_episode: int, trace: EpisodeTrace) -> None:
+        """Episodes up to ``end`` (of this train call) in the compiled loop, growing tables as it asks."""
+        game, method, params, st = self.game, self.method, self.params, self.state
+        while True:
+            status = kernels.cq_run(
+                game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals, game.target,
+                game.random_placement, game.rewards, game.max_steps,
+                method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
+                params.epsilon, params.alpha, params.gamma, self.t_crit, end, params.partner_code,
+                self.det_q, self.det_mu, self.det_effect,
+                st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
+                st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
+                st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,
+                st.ep, st.pos, st.active, st.prev_s, st.ret, *out,
+                trace_episode, trace.cells, trace.info, trace.reward,
+            )
+            if status == kernels.FINISHED:
+                break
+            st.grow(status)
+
 
 def run_cq(game: Game, method: Method, params: Params, pre: Prelearned, seed: int, episodes: int | None = None,
-           chunk: int = 500, progress=None) -> TrialResult:
-    """The multi-agent phase of a CQ-family method (docs/behaviour.md 5)."""
+           chunk: int = 500, progress=None, slot: Slot = NO_SLOT) -> TrialResult:
+    """The multi-agent phase of a CQ-family method (docs/behaviour.md 5); ``slot``: its checkpoints
+    (:mod:`deepcq.runs.checkpoint`; resumed from ``slot.state`` when it has one)."""
     episodes = params.budget("cq") if episodes is None else episodes
     learner = CQLearner(game, method, params, pre, seed)
     if params.escape == "probe":
         from deepcq.tabular.escape import train_with_probes
 
-        return train_with_probes(learner, episodes, chunk=chunk, progress=progress)[0]
-    return learner.train(episodes, chunk=chunk, progress=progress)
+        return train_with_probes(learner, episodes, chunk=chunk, progress=progress, slot=slot)[0]
+    saved = slot.state
+    if saved is not None:
+        learner.restore(saved["learner"])
+
+    def boundary(inner: dict) -> None:
+        slot.records(0, lambda: {f: o[: inner["done"]] for f, o in zip(RECORD_FIELDS, inner["out"])})
+        slot.boundary(lambda: {"learner": learner.capture(), "train": inner}, lambda: {0: inner["done"]}, episodes)
+
+    return learner.train(episodes, chunk=chunk, progress=progress, boundary=boundary if slot.active else None,
+                         resume=saved["train"] if saved is not None else None, hold=slot.atomic)
 
 
 def joint_table_shape(game: Game, family: str) -> tuple[int, ...]:
@@ -288,24 +347,37 @@ def _gib(n: int) -> str:
 
 
 def run_baseline(game: Game, method: Method, params: Params, seed: int, episodes: int | None = None,
-                 chunk: int = 500, progress=None, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> TrialResult:
-    """Independent, JSQ or JSAQ Q-learning from zero tables."""
+                 chunk: int = 500, progress=None, memory_limit: int = DEFAULT_MEMORY_LIMIT,
+                 slot: Slot = NO_SLOT) -> TrialResult:
+    """Independent, JSQ or JSAQ Q-learning from zero tables; ``slot``: its checkpoints (as :func:`run_cq`)."""
     episodes = params.budget(method.family) if episodes is None else episodes
     shape = check_memory(game, method.family, memory_limit)
-    q = np.zeros(shape)
     n = game.n_agents
-    out = _outputs(episodes, n)
     mode = {"independent": 0, "jsq": 1, "jsaq": 2}[method.family]
     start_cells = game.starts if len(game.starts) else np.zeros(n, np.int64)
-    kernels.seed_rng(seed)
-    t0 = time.perf_counter()
-    for begin in range(0, episodes, chunk):
+    if slot.state is None:
+        q, out, begin, spent = np.zeros(shape), _outputs(episodes, n), 0, 0.0
+        kernels.seed_rng(seed)
+    else:
+        q, out, begin, spent = (slot.state[k] for k in ("q", "out", "begin", "spent"))
+        set_rng_state(slot.state["rng"])
+    t0 = time.perf_counter() - spent
+    while begin < episodes:
         end = min(episodes, begin + chunk)
-        kernels.baseline_run(game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals, game.target,
-                             game.random_placement, game.rewards, game.max_steps, mode, params.epsilon, params.alpha,
-                             params.gamma, begin, end, q, *out[:4])
+        t_chunk = time.perf_counter()
+        with slot.atomic():
+            kernels.baseline_run(game.nbr, game.cell_rc, game.height, game.width, start_cells, game.goals,
+                                 game.target, game.random_placement, game.rewards, game.max_steps, mode, params.epsilon,
+                                 params.alpha, params.gamma, begin, end, q, *out[:4])
         if progress is not None:
             progress(end - begin)
+        begin = end
+        if slot.active and begin < episodes:
+            if time.perf_counter() - t_chunk > CHUNK_MAX_S:  # boundaries at least that often; same records
+                chunk = max(1, chunk // 2)
+            slot.records(0, lambda: {f: o[:begin] for f, o in zip(RECORD_FIELDS, out)})
+            slot.boundary(lambda: {"q": q, "out": out, "begin": begin, "rng": rng_state(),
+                                   "spent": time.perf_counter() - t0}, lambda: {0: begin}, episodes)
     wall = time.perf_counter() - t0
     return TrialResult(*out, tables={"q": q}, wall_s=wall)
 

@@ -29,19 +29,19 @@ bench: $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/python -m deepcq.reproduce $(ARGS)
-	$(BIN)/python -m deepcq.report
+	$(BIN)/python -m deepcq.report --docs docs
 
 report: $(STAMP)
-	$(BIN)/python -m deepcq.report
+	$(BIN)/python -m deepcq.report --docs docs
 
 extensions: $(STAMP)
-	$(BIN)/python -m deepcq.extensions partner $(ARGS)
-	$(BIN)/python -m deepcq.extensions stop $(ARGS)
-	$(BIN)/python -m deepcq.extensions escape $(ARGS)
-	$(BIN)/python -m deepcq.extensions detector $(ARGS)
+	$(BIN)/python -m deepcq.extensions partner docs=docs $(ARGS)
+	$(BIN)/python -m deepcq.extensions stop docs=docs $(ARGS)
+	$(BIN)/python -m deepcq.extensions escape docs=docs $(ARGS)
+	$(BIN)/python -m deepcq.extensions detector docs=docs $(ARGS)
 
 docs: $(STAMP)
-	$(BIN)/python -m deepcq.envs.docs
+	$(BIN)/python -m deepcq.envs.docs docs=docs
 
 # BenchMARL 1.5 pins torchrl < 0.12, so it gets an environment of its own (README, "BenchMARL")
 BENCHMARL_VENV := .venv-benchmarl

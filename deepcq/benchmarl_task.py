@@ -17,10 +17,46 @@ keeps its cell and gets 0 (docs/behaviour.md 2), and the episode is done when ev
 
 from __future__ import annotations
 
-from benchmarl.environments.common import Task, TaskClass
-from torchrl.data import Composite
+import argparse
+import sys
+from pathlib import Path
 
-from deepcq.envs import torchrl_env
+#: the task names (GridTask's members), the thesis games
+TASKS = ("tunnel_to_goal", "isr", "cit", "cmu", "tunnel_to_goal3", *(f"pursuit{i}" for i in range(1, 8)))
+ALGORITHMS = ("iql", "qmix", "vdn")
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line of :func:`main`; it needs no BenchMARL, so ``--help`` answers without it."""
+    ap = argparse.ArgumentParser(
+        prog="python -m deepcq.benchmarl_task",
+        description="one short BenchMARL experiment on a thesis game, with BenchMARL's default settings except the "
+                    "frame budget, 1,000 frames per collection from 10 copies, no evaluation and CSV logs under --out",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="writes: BenchMARL's CSV logs and its experiment folder under --out. takes: about 2-4 minutes with "
+               "the defaults (12,000 frames on TunnelToGoal ran in 142-230 s on 2 shared cores, README). Needs "
+               "BenchMARL, in its own environment (make benchmarl)")
+    ap.add_argument("--algorithm", choices=ALGORITHMS, default="iql", help="BenchMARL's algorithm")
+    ap.add_argument("--task", choices=TASKS, default="tunnel_to_goal", help="a thesis game")
+    ap.add_argument("--frames", type=int, default=12_000, help="the frame budget (at least 1,000: one collection)")
+    ap.add_argument("--max-steps", type=int, default=100, help="episode cap")
+    ap.add_argument("--seed", type=int, default=0, help="the experiment's seed")
+    ap.add_argument("--out", type=Path, default=Path("outputs/benchmarl"), help="where BenchMARL's logs go")
+    return ap
+
+
+if __name__ == "__main__":  # --help (and a bad argument) answer before BenchMARL is imported
+    parser().parse_args()
+
+try:
+    from benchmarl.environments.common import Task, TaskClass
+    from torchrl.data import Composite
+except ImportError as exc:
+    if __name__ == "__main__":
+        sys.exit(f"error: {exc}; BenchMARL has an environment of its own: make benchmarl ARGS=\"...\"")
+    raise
+
+from deepcq.envs import torchrl_env  # noqa: E402
 
 
 class GridTaskClass(TaskClass):
@@ -99,26 +135,20 @@ class GridTask(Task):
         return GridTaskClass
 
 
+assert tuple(t.name.lower() for t in GridTask) == TASKS, "GridTask's members are the command line's TASKS"
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m deepcq.benchmarl_task [--algorithm iql|vdn|qmix] [--task NAME] [--frames N] [--max-steps N]``:
-    one short BenchMARL experiment on a thesis game, with BenchMARL's default settings except the frame
-    budget, 1,000 frames per collection from 10 copies, no evaluation and CSV logs under ``--out``."""
-    import argparse
+    one short BenchMARL experiment (:func:`parser`)."""
     import time
-    from pathlib import Path
 
     from benchmarl.algorithms import IqlConfig, QmixConfig, VdnConfig
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
 
     algorithms = {"iql": IqlConfig, "vdn": VdnConfig, "qmix": QmixConfig}
-    ap = argparse.ArgumentParser(prog="python -m deepcq.benchmarl_task", description=main.__doc__.splitlines()[0])
-    ap.add_argument("--algorithm", choices=sorted(algorithms), default="iql")
-    ap.add_argument("--task", choices=[t.name.lower() for t in GridTask], default="tunnel_to_goal")
-    ap.add_argument("--frames", type=int, default=12_000)
-    ap.add_argument("--max-steps", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=Path("outputs/benchmarl"))
+    ap = parser()
     args = ap.parse_args(argv)
     if args.frames < 1000 or args.max_steps < 1:
         ap.error(f"--frames must be >= 1000 (one collection) and --max-steps >= 1, got {args.frames}, {args.max_steps}")

@@ -16,8 +16,12 @@ def test_compare_runs_both_backends_and_writes_figure_and_table(tmp_path, capsys
     argv = ["methods=gpcq", "games=tunnel_to_goal", "trials=2", "jobs=1", "tabular_from=none",
             f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", f"cache_dir={tmp_path / 'cache'}", *TINY]
     assert compare.main(argv) == 0
+    extra = compare.parse_args(argv)["extra"]
     for backend in ("tabular", "mlp"):
-        s = json.loads((tmp_path / "runs" / "tunnel_to_goal" / f"gpcq-{backend}-seed0" / "summary.json").read_text())
+        d = compare.home(tmp_path / "runs", "gpcq", "tunnel_to_goal", backend, extra, 1000)
+        # TINY's settings are not the defaults: the runs have directories of their own, <name>-<tag>
+        assert d.parent == tmp_path / "runs" / "tunnel_to_goal" and d.name.startswith(f"gpcq-{backend}-seed0-")
+        s = json.loads((d / "summary.json").read_text())
         assert s["backend"] == backend and s["complete"] and s["trials_done"] == 2 and s["episodes"] == 60
     assert (tmp_path / "docs" / "figures" / "compare_tunnel_to_goal_gpcq.png").stat().st_size > 1000
     page = (tmp_path / "docs" / "neural_compare.md").read_text()
@@ -29,14 +33,33 @@ def test_compare_runs_both_backends_and_writes_figure_and_table(tmp_path, capsys
     assert "0 runs to do" in capsys.readouterr().out
 
 
-def test_tabular_side_read_from_a_complete_reproduction_cell(tmp_path):
+def test_tabular_side_read_from_a_complete_reproduction_cell_of_the_same_settings(tmp_path):
+    import yaml
+
+    from deepcq.studies.reproduce import cell_config
+
     repro = tmp_path / "thesis" / "isr" / "gpcq-tabular-seed0"
     repro.mkdir(parents=True)
     (repro / "summary.json").write_text(json.dumps({"complete": True, "trials": 50}))
+    (repro / "config.yaml").write_text(yaml.safe_dump(cell_config("gpcq", "isr", 50, [])))
     args = compare.parse_args([f"tabular_from={tmp_path / 'thesis'}", f"out={tmp_path / 'runs'}"])
     assert compare.source_dir(args, "gpcq", "isr", "tabular") == repro
     assert compare.source_dir(args, "gpcq", "isr", "mlp") == tmp_path / "runs" / "isr" / "gpcq-mlp-seed0"
     assert compare.source_dir(args, "gpcq", "cmu", "tabular") == tmp_path / "runs" / "cmu" / "gpcq-tabular-seed0"
+    # an mlp-only override leaves the tabular side as it is; one that changes both does not read the reproduction
+    args = compare.parse_args([f"tabular_from={tmp_path / 'thesis'}", f"out={tmp_path / 'runs'}", "backend.lr=0.0003"])
+    assert compare.source_dir(args, "gpcq", "isr", "tabular") == repro
+    assert compare.source_dir(args, "gpcq", "isr", "mlp").name.startswith("gpcq-mlp-seed0-")
+    args = compare.parse_args([f"tabular_from={tmp_path / 'thesis'}", f"out={tmp_path / 'runs'}", "episodes=2000"])
+    own = compare.source_dir(args, "gpcq", "isr", "tabular")
+    assert own.parent == tmp_path / "runs" / "isr" and own.name.startswith("gpcq-tabular-seed0-")
+    assert compare.tabular_counterpart(args, repro) == repro  # a run is its own counterpart outside backend.*
+
+
+def test_pages_default_under_outputs_never_the_committed_docs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert compare.parse_args([])["docs"] == tmp_path / "outputs" / "compare" / "docs"
+    assert compare.parse_args(["docs=docs"])["docs"].resolve() == tmp_path / "docs"
 
 
 @pytest.mark.parametrize("arg, word", [("games=nope", "nope"), ("methods=dqn", "dqn"), ("trials=0", "trials"),

@@ -1,6 +1,7 @@
-"""Write ``docs/envs.md``: every game drawn and measured by the code itself, so the page cannot go stale.
+"""Write ``envs.md``: every game drawn and measured by the code itself, so the page cannot go stale.
 
-Run ``python -m deepcq.envs.docs`` (or ``make docs``) after changing a layout or the dynamics.
+Run ``make docs`` (``python -m deepcq.envs.docs docs=docs``: the committed ``docs/envs.md``) after changing
+a layout or the dynamics; ``python -m deepcq.envs.docs`` alone writes ``outputs/envs/docs/envs.md``.
 """
 
 from __future__ import annotations
@@ -125,13 +126,21 @@ def build() -> str:
     return "\n".join(parts)
 
 
-def main(argv: list[str] | None = None) -> None:
-    argv = sys.argv[1:] if argv is None else argv
-    out = Path(argv[0]) if argv else Path("docs/envs.md")
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=COMMAND, description=__doc__.splitlines()[0], epilog=(
+        "writes: the page only (a few seconds: every game built and solved once). Pages go under "
+        "outputs/<study>/docs/ unless docs=DIR is given; docs=docs rewrites the committed docs/envs.md."))
+    ap.add_argument("page", nargs="?", default="docs=outputs/envs/docs",
+                    help="the page's path, or docs=DIR for DIR/envs.md (default: outputs/envs/docs/envs.md)")
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    out = Path(args.page[len("docs="):]) / "envs.md" if args.page.startswith("docs=") else Path(args.page)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(build())
     print(f"wrote {out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

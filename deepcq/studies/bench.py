@@ -376,8 +376,28 @@ def saved_tables(argv: list[str]) -> list[dict]:
     return recs
 
 
+#: the subcommands of ``python -m deepcq.bench`` (each answers ``--help``)
+SUBCOMMANDS = {"scaling": "speed and memory on generated mazes (docs/scaling.md; about 8 min)",
+               "learning": "steps to goal on generated mazes against the optimum (docs/scaling.md; about 7 min)",
+               "torchrl_env": "the native TorchRL env against PettingZooWrapper (docs/torchrl_env.md; seconds)",
+               "tables": "PATH.json: print the tables of a saved scaling or learning run"}
+EPILOG = ("subcommands (python -m deepcq.bench SUB --help): "
+          + "; ".join(f"{k}: {v}" for k, v in SUBCOMMANDS.items())
+          + ". writes: nothing but the table on stdout, unless --json PATH (JSON lines; the committed records are "
+            "docs/bench_*.jsonl, written only when --json names them). takes: about TAKES with the defaults "
+            "(tabular, the thesis's nine methods on isr, cmu and tunnel_to_goal, plain Python beside them; "
+            "measured on the 2-core build machine)")
+BENCH_TAKES = "1 to 4 minutes (measured: 37 s of CPU, 4 min 23 s of wall time at low priority on the busy 2-core build machine)"
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] == ["tables"] and (len(args) != 2 or args[1] in ("-h", "--help")):
+        print("usage: python -m deepcq.bench tables PATH.json\n\nprints the tables of a saved run of "
+              "python -m deepcq.bench scaling|learning --json PATH.json; writes nothing; takes a second")
+        if len(args) == 2:
+            return []
+        raise SystemExit(2)
     if args[:1] == ["scaling"]:  # speed and memory on generated mazes (deepcq/studies/scaling.py)
         from deepcq.studies import scaling
 
@@ -392,7 +412,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         from deepcq.studies import torchrl_bench
 
         return torchrl_bench.main(args[1:])
-    ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                 epilog=EPILOG.replace("TAKES", BENCH_TAKES))
     ap.add_argument("--json", metavar="PATH", help="write the records as JSON lines")
     ap.add_argument("--methods", nargs="+", default=list(THESIS_METHODS), metavar="M",
                     help=f"default: the thesis's nine ({', '.join(THESIS_METHODS)})")

@@ -26,10 +26,15 @@ MIN_STEPS = thesis_tables()["min_steps"]
 Results = dict  # {(method, game): summary}
 
 
-def load_results(out_dir: str | Path) -> Results:
-    """Every ``<game>/<method>-tabular-seed*/summary.json`` under ``out_dir``."""
+def load_results(out_dir: str | Path, tagged: bool = False) -> Results:
+    """Every ``<game>/<method>-tabular-seed*/summary.json`` under ``out_dir``: the cells at reproduce's
+    default settings (with ``tagged``, those at other settings too, ``...-seed0-<tag>``)."""
+    from deepcq.studies.reproduce import is_tagged
+
     results = {}
     for path in sorted(Path(out_dir).glob(f"*/{run_name('*', 'tabular', '*')}/summary.json")):
+        if is_tagged(path.parent.name) and not tagged:
+            continue
         s = json.loads(path.read_text())
         results[(s["method"], path.parent.parent.name)] = s
     return results

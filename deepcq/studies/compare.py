@@ -5,15 +5,17 @@
                              [pursuit_max_steps=1000] [any train.py override, e.g. episodes=2000]
                              [backend.* overrides for the mlp runs, e.g. backend.train_every=16]
 
-Each (method, game, backend) is a normal run directory (``out/<game>/<method>-<backend>-seed0``)
+Each (method, game, backend) is a normal run directory (``out/<game>/<method>-<backend>-seed0``, with
+``-<tag>`` at other result settings than the defaults: :func:`deepcq.studies.reproduce.settings_tag`)
 run through :func:`deepcq.runs.run.run` with the thesis's protocol (``experiment=thesis``) and
 ``trials`` trials; a finished one is read, not rerun.  The tabular side is read from
-``tabular_from`` (the ``make reproduce`` outputs, 50 trials) when that cell is complete there.
-The mlp networks' prelearning runs first, once per game (cached, shared by the methods and trials).
-Every invocation that ran something is logged in ``out/compare.json``.  Writes
-``docs/figures/compare_<game>_<method>.png`` (mean steps per 100 episodes, the band the 10th to
-90th percentile over trials) and ``docs/neural_compare.md``: final mean steps per backend beside
+``tabular_from`` (the ``make reproduce`` outputs, 50 trials) when that cell is complete there and has
+the same settings.  The mlp networks' prelearning runs first, once per game (cached, shared by the
+methods and trials).  Every invocation that ran something is logged in ``out/compare.json``.  Writes
+``DOCS/figures/compare_<game>_<method>.png`` (mean steps per 100 episodes, the band the 10th to
+90th percentile over trials) and ``DOCS/neural_compare.md``: final mean steps per backend beside
 the thesis's tabular figure, for every mlp run found under ``out`` (the invocations on top).
+``DOCS`` is ``outputs/compare/docs`` unless ``docs=DIR`` is given (``docs=docs``: the committed page).
 
 ``launcher=submitit_slurm launcher.partition=NAME`` (or ``submitit_local``, with the other
 ``launcher.*`` options of :mod:`deepcq.studies.reproduce`) runs the prelearnings as one Slurm job array,
@@ -35,8 +37,10 @@ from deepcq.viewers import figures
 from deepcq.runs import io as dio
 from deepcq.studies.claims import MIN_STEPS, thesis_tables
 from deepcq.runs.rundir import run_name
-from deepcq.studies.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, cell_config, is_done, launch, make_executor,
-                              parse_grid_args)
+from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help
+from deepcq.studies.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, TAG_RULE, cell_config, cell_tag, is_done,
+                                      is_tagged, launch, launcher_keys, make_executor, parse_grid_args, result_view,
+                                      seed_of, tagged)
 
 COMPARED = ("tabular", "mlp")  # the backends compared (deepcq.backends.BACKENDS has them all)
 #: the neural backend's tolerance: an mlp row matches when |mlp / tabular - 1| <= WITHIN, comparing the
@@ -45,26 +49,83 @@ WITHIN = 0.10
 BOOTSTRAP = 2000  # resamples of the trials for the ratio's interval
 
 
-def run_dir(out: Path, method: str, game: str, backend: str, seed: int = 0) -> Path:
-    return out / game / run_name(method, backend, seed)
+def run_dir(out: Path, method: str, game: str, backend: str, seed: int = 0, tag: str = "") -> Path:
+    return out / game / tagged(run_name(method, backend, seed), tag)
+
+
+def home(out: Path, method: str, game: str, backend: str, extra: list[str], cap: int,
+         base_extra: list[str] = ()) -> Path:
+    """The run directory of (method, game, backend) with the overrides ``extra`` and the pursuit cap
+    ``cap``: its own (tagged) one at other result settings than the defaults (``base_extra``)."""
+    own = [f"backend={backend}", *backend_overrides(list(extra), backend)]
+    base = [f"backend={backend}", *backend_overrides(list(base_extra), backend)]
+    return run_dir(Path(out), method, game, backend, seed_of(extra), cell_tag(method, game, own, cap, base))
+
+
+def _read(path: Path) -> dict | None:
+    import yaml
+
+    try:
+        return yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError):
+        return None
+
+
+def same_settings(d: Path, cfg: dict, ignore: str = "") -> bool:
+    """Whether the run ``d`` was made with the result settings of ``cfg`` (keys under ``ignore``, e.g.
+    ``backend.``, left out)."""
+    old = _read(d / "config.yaml")
+    if not isinstance(old, dict):
+        return False
+    view = lambda c: {k: v for k, v in result_view(c).items() if not (ignore and k.startswith(ignore))}  # noqa: E731
+    return view(old) == view(cfg)
+
+
+def complete(d: Path) -> bool:
+    return (d / "summary.json").exists() and bool(json.loads((d / "summary.json").read_text()).get("complete"))
 
 
 def source_dir(args: dict, method: str, game: str, backend: str) -> Path:
-    """Where the (method, game, backend) run is read from: the reproduction's complete tabular cell, if any."""
+    """Where the (method, game, backend) run is read from: the reproduction's complete tabular cell of
+    the same settings, if any, else its run directory under ``out``."""
+    own = home(args["out"], method, game, backend, args["extra"], args["pursuit_max_steps"])
     if backend == "tabular" and args["tabular_from"] is not None:
-        d = run_dir(args["tabular_from"], method, game, backend)
-        if (d / "summary.json").exists() and json.loads((d / "summary.json").read_text()).get("complete"):
+        d = run_dir(args["tabular_from"], method, game, backend, seed_of(args["extra"]))
+        if complete(d) and same_settings(d, _cell(method, game, backend, args)):
             return d
-    return run_dir(args["out"], method, game, backend)
+    return own
 
 
-def run_one(method: str, game: str, backend: str, trials: int, out: str, extra: list[str], cap: int) -> float:
+def _cell(method: str, game: str, backend: str, args: dict) -> dict:
+    return cell_config(method, game, args["trials"], [f"backend={backend}", *backend_overrides(args["extra"], backend)],
+                       args["pursuit_max_steps"])
+
+
+def tabular_counterpart(args: dict, mlp_dir: Path) -> Path | None:
+    """The complete tabular run of the mlp run ``mlp_dir``'s settings (those outside ``backend.*``): the
+    reproduction's cell, else one under ``out``; None when there is none."""
+    cfg = _read(mlp_dir / "config.yaml")
+    if not isinstance(cfg, dict):
+        return None
+    method, game, seed = cfg["method"]["name"], mlp_dir.parent.name, cfg.get("seed", 0)
+    roots = [args["tabular_from"]] if args["tabular_from"] is not None else []
+    candidates = [run_dir(r, method, game, "tabular", seed) for r in roots]
+    plain = run_name(method, "tabular", seed)
+    candidates += sorted(d for d in (args["out"] / game).glob(f"{plain}*") if d.name == plain or is_tagged(d.name))
+    for d in candidates:
+        if complete(d) and same_settings(d, cfg, ignore="backend."):
+            return d
+    return None
+
+
+def run_one(method: str, game: str, backend: str, trials: int, out: str, extra: list[str], cap: int,
+            base_extra: list[str] = ()) -> float:
     """Run one (method, game, backend) in this process; returns its wall seconds."""
     from deepcq.runs.run import run
 
     cfg = cell_config(method, game, trials, [f"backend={backend}", *backend_overrides(extra, backend)], cap)
     t0 = time.perf_counter()
-    run(cfg, run_dir(Path(out), method, game, backend, cfg["seed"]), log=lambda *_: None)
+    run(cfg, home(Path(out), method, game, backend, extra, cap, base_extra), log=lambda *_: None)
     return time.perf_counter() - t0
 
 
@@ -154,32 +215,41 @@ def write_docs(args: dict) -> Path:
               "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning | ties |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     order = {g: i for i, g in enumerate(GAMES)}
-    found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}/summary.json") if p.parent.parent.name in order),
+    found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}*/summary.json") if p.parent.parent.name in order
+                    and (p.parent.name.endswith("-mlp-seed0") or is_tagged(p.parent.name))),
                    key=lambda p: (order[p.parent.parent.name], p.parent.name))
     figs, thesis = [], thesis_tables()
+    per_cell = {}  # (game, method) -> its runs: a second run of other settings gets its tag in the figure's name
+    for path in found:
+        per_cell.setdefault((path.parent.parent.name, path.parent.name.split("-mlp-")[0]), []).append(path)
     for path in found:
         game, method = path.parent.parent.name, path.parent.name.split("-mlp-")[0]
-        tab_dir = source_dir(args, method, game, "tabular")
-        if not (tab_dir / "summary.json").exists():
+        tab_dir = tabular_counterpart(args, path.parent)
+        if tab_dir is None:
             continue
+        tag = path.parent.name.rsplit("-", 1)[1] if is_tagged(path.parent.name) else ""
+        label = method + (f" ({tag})" if tag and len(per_cell[(game, method)]) > 1 else "")
         tab, mlp = json.loads((tab_dir / "summary.json").read_text()), json.loads(path.read_text())
         t = thesis_steps(thesis, method, game)
         ratio = mlp["steps_mean"] / tab["steps_mean"]
         within = "yes" if abs(ratio - 1.0) <= WITHIN else "**no**"
         p, (lo, hi) = statistics(final_steps(tab_dir), final_steps(path.parent))
         lines.append(
-            f"| {game} | {method} | {'–' if t is None else f'{t[0]:.3g} ± {t[1]:.3g}'} | "
+            f"| {game} | {label} | {'–' if t is None else f'{t[0]:.3g} ± {t[1]:.3g}'} | "
             f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
             f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | "
             f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'tie_tolerance'):g} |")
-        name = f"compare_{game}_{method}.png"
+        name = f"compare_{game}_{method}" + (f"_{tag}" if label != method else "") + ".png"
         curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
                                                             ("mlp", trial_curves(path.parent)))}
         figures.learning_curves(docs / "figures" / name, curves, f"{method} on {game}: tabular and mlp",
                                 MIN_STEPS.get(game))
-        figs.append((game, method, name))
+        figs.append((game, label, name))
+    if any(" (" in label for _, label, _ in figs):
+        lines += ["", "A method with a tag in brackets has several mlp runs of other settings under the command's "
+                  "`out`; each run's `config.yaml` holds its settings."]
     lines += ["", "## Learning curves", ""]
     for game, method, name in figs:
         lines += [f"![{method} on {game}](figures/{name})", ""]
@@ -204,18 +274,47 @@ def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: in
     return game
 
 
+#: ``python -m deepcq.compare``'s keys: the parser's defaults and ``--help`` (any other key=value is a
+#: train.py override; ``backend.*`` ones go to the mlp runs only)
+KEYS = {
+    "methods": Key("gpcq,gpcqwu", "methods compared, a comma list"),
+    "games": Key(",".join(MAZES[:2]), "games, a comma list"),
+    "trials": Key("3", "trials per run, on both backends"),
+    "jobs": Key("2", "local processes (launcher=joblib)"),
+    "tabular_from": Key("outputs/thesis", "where complete tabular cells of the same settings are read instead of run "
+                                          "(make reproduce's outputs; none: never)", path=True),
+    "out": Key("outputs/compare", "the run directories: OUT/<game>/<method>-<backend>-seed0, and OUT/compare.json",
+               path=True),
+    "docs": Key("outputs/compare/docs", "where the page and its figures go (docs=docs: the committed page)", path=True),
+    "pursuit_max_steps": Key(str(PURSUIT_MAX_STEPS), "episode cap of the pursuit runs"),
+    **launcher_keys(),
+}
+
+
+def help_text() -> str:
+    return key_help("python -m deepcq.compare [key=value ...] [any train.py override, e.g. episodes=2000 or "
+                    "backend.train_every=16]", __doc__.splitlines()[0], KEYS,
+                    writes="run directories under OUT; DOCS/neural_compare.md and DOCS/figures/compare_<game>_<method>"
+                           ".png",
+                    takes="about 10 minutes with the defaults on 2 cores, estimated: the mlp runs dominate (4 of them, "
+                          "3 trials each, after one DQN prelearning per game); docs/neural_compare.md records 46.5 min "
+                          "for 50 trials of both methods on 4 mazes. The tabular side is read from make reproduce's "
+                          "outputs when there, else run (seconds a cell)",
+                    more=TAG_RULE)
+
+
 def parse_args(argv: list[str]) -> dict:
-    args = parse_grid_args(argv, {
-        "methods": "gpcq,gpcqwu", "games": ",".join(MAZES[:2]), "trials": "3", "jobs": "2",
-        "tabular_from": str(Path.cwd() / "outputs" / "thesis"), "out": str(Path.cwd() / "outputs" / "compare"),
-        "docs": str(Path.cwd() / "docs"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)})
-    args["out"], args["docs"] = Path(args["out"]), Path(args["docs"])
+    args = parse_grid_args(argv, defaults(KEYS))
+    args["out"] = Path(args["out"])
+    args["docs"] = Path(args["docs"])
     args["tabular_from"] = Path(args["tabular_from"]) if args["tabular_from"] not in ("", "none") else None
     return args
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if wants_help(argv):
+        return print_help(help_text())
     try:
         args = parse_args(argv)
         from deepcq.runs.run import check_config
@@ -233,7 +332,8 @@ def main(argv: list[str] | None = None) -> int:
         for method in args["methods"]:
             for backend in COMPARED:
                 d = source_dir(args, method, game, backend)
-                read_only = d != run_dir(args["out"], method, game, backend)  # a complete reproduction cell
+                read_only = d != home(args["out"], method, game, backend, args["extra"],
+                                      args["pursuit_max_steps"])  # a complete reproduction cell
                 if not read_only and not is_done(d, args["trials"]):
                     todo.append((method, game, backend))
     where = f"{args['jobs']} jobs" if executor is None else f"{args['launcher']} (one job per run)"

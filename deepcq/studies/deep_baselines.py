@@ -15,9 +15,13 @@ every finished episode's steps against the frames spent (``curve_steps``, ``curv
 learning curve.  A finished run is read, not rerun; every invocation that ran something is logged in
 ``out/deep_baselines.json``.
 
-Writes ``docs/deep_baselines.md`` (the final steps, finished share, frames and wall time of every run
-found under ``out``, beside the tabular CQ family's figures of ``tabular_from``, the ``make reproduce``
-outputs, and the game's minimum) and ``docs/figures/deep_<game>.png`` (mean steps against frames).
+Writes ``DOCS/deep_baselines.md`` (the final steps, finished share, frames and wall time of every run
+of these settings under ``out``, beside the tabular CQ family's figures of ``tabular_from``, the ``make
+reproduce`` outputs, and the game's minimum) and ``DOCS/figures/deep_<game>.png`` (mean steps against
+frames); ``DOCS`` is ``outputs/deep_baselines/docs`` unless ``docs=DIR`` is given (``docs=docs``: the
+committed page).  A run at other result settings than the defaults (``episodes=200``, a
+``backend.deep.*`` override) has a directory of its own (``...-seed0-<tag>``,
+:func:`deepcq.studies.reproduce.settings_tag`).
 """
 
 from __future__ import annotations
@@ -34,23 +38,59 @@ from deepcq.viewers import figures
 from deepcq.runs import io as dio
 from deepcq.methods import CQ_FAMILY, DEEP
 from deepcq.studies.claims import MIN_STEPS
+from deepcq.studies import compare
 from deepcq.studies.compare import run_dir, run_one
-from deepcq.studies.reproduce import MAZES, PURSUIT_MAX_STEPS, THESIS_PURSUIT, is_done, launch, parse_grid_args
+from deepcq.studies.pages import Key, defaults, key_help, print_help, repo_page, wants_help
+from deepcq.studies.reproduce import (MAZES, PURSUIT_MAX_STEPS, TAG_RULE, THESIS_PURSUIT, is_done, launch,
+                                      parse_grid_args)
 
 GAMES = MAZES + THESIS_PURSUIT
 BINS = 20  # points of a learning curve: frames in equal bins up to the smallest trial's budget
 
 
+#: ``python -m deepcq.deep_baselines``'s keys: the parser's defaults and ``--help`` (any other key=value is a
+#: train.py override)
+KEYS = {
+    "methods": Key(",".join(DEEP), "deep methods, a comma list"),
+    "games": Key(",".join(GAMES), "games, a comma list"),
+    "trials": Key("10", "trials per run (trained together)"),
+    "jobs": Key("2", "local processes"),
+    "episodes": Key("100", "the last episodes of a trial's budget that make its records (the final statistics)"),
+    "tabular_from": Key("outputs/thesis", "the tabular CQ family's runs shown beside (make reproduce's outputs)",
+                        path=True),
+    "out": Key("outputs/deep_baselines", "the run directories: OUT/<game>/<method>-mlp-seed0, and "
+                                         "OUT/deep_baselines.json", path=True),
+    "docs": Key("outputs/deep_baselines/docs", "where the page and its figures go (docs=docs: the committed page)",
+                path=True),
+    "pursuit_max_steps": Key(str(PURSUIT_MAX_STEPS), "episode cap of the pursuit runs"),
+}
+
+
+def help_text() -> str:
+    return key_help("python -m deepcq.deep_baselines [key=value ...] [any train.py override, e.g. "
+                    "backend.deep.frames_cap=300000]", __doc__.splitlines()[0], KEYS,
+                    writes="run directories under OUT; DOCS/deep_baselines.md and DOCS/figures/deep_<game>.png",
+                    takes="hours with the defaults: docs/deep_baselines.md records about 4 hours on 2 cores for "
+                          "trials=5 with backend.deep.frames_cap=300000 (36 runs); the defaults (10 trials, the full "
+                          "fair budget) take longer",
+                    more=TAG_RULE)
+
+
 def parse_args(argv: list[str]) -> dict:
-    args = parse_grid_args(argv, {
-        "methods": ",".join(DEEP), "games": ",".join(GAMES), "trials": "10", "jobs": "2", "episodes": "100",
-        "tabular_from": str(Path.cwd() / "outputs" / "thesis"), "out": str(Path.cwd() / "outputs" / "deep_baselines"),
-        "docs": str(Path.cwd() / "docs"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}, allowed_methods=DEEP)
+    args = parse_grid_args(argv, defaults(KEYS), allowed_methods=DEEP)
     if not args["episodes"].isdigit() or int(args["episodes"]) < 1:
         raise ValueError(f"episodes must be a positive integer, got {args['episodes']!r}")
+    #: the study's own overrides at its defaults: a run is tagged by how its settings differ from these
+    args["base_extra"] = [f"episodes={KEYS['episodes'].default}", "save_tables=all"]
     args["extra"] = [f"episodes={args['episodes']}", "save_tables=all", *args["extra"]]
-    args["out"], args["docs"], args["tabular_from"] = Path(args["out"]), Path(args["docs"]), Path(args["tabular_from"])
+    args["out"], args["tabular_from"] = Path(args["out"]), Path(args["tabular_from"])
+    args["docs"] = Path(args["docs"])
     return args
+
+
+def deep_dir(args: dict, method: str, game: str) -> Path:
+    """The run directory of (method, game) at this invocation's settings."""
+    return compare.home(args["out"], method, game, "mlp", args["extra"], args["pursuit_max_steps"], args["base_extra"])
 
 
 def checkpoints(d: Path) -> list[dict]:
@@ -112,7 +152,7 @@ def write_docs(args: dict) -> Path:
                                          f"runs, the last of them finished after {r['wall_s'] / 60:.1f} min)")
               for r in runs] or ["- none logged"]
     asked = [(m, g) for g in GAMES for m in DEEP if g in args["games"] and m in args["methods"]]
-    done = sum(_summary(run_dir(out, m, g, "mlp")) is not None for m, g in asked)
+    done = sum(_summary(deep_dir(args, m, g)) is not None for m, g in asked)
     lines += ["", f"Runs finished: **{done} of the {len(asked)}** asked for"
               + ("." if done == len(asked) else "; the rest show as \"not run\" (the same command resumes the grid).")]
     lines += ["", "Steps: mean ± std over the last 100 episodes of every trial pooled (the thesis's statistic), "
@@ -129,7 +169,7 @@ def write_docs(args: dict) -> Path:
               "`backend.deep.frames_cap` (the runs below that used one: its value beside the method).", "",
               "| game | method | trials | frames per trial | fair budget | wall time |", "|---|---|---|---|---|---|"]
     for game in GAMES:  # the games asked for, run or not yet (a partial grid shows as one), and any other run
-        deep = {m: _summary(run_dir(out, m, game, "mlp")) for m in DEEP}
+        deep = {m: _summary(deep_dir(args, m, game)) for m in DEEP}
         if not any(deep.values()) and game not in args["games"]:
             continue
         tab = {m: _summary(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
@@ -145,10 +185,10 @@ def write_docs(args: dict) -> Path:
         for m, s in deep.items():
             if s is None:
                 continue
-            saved = checkpoints(run_dir(out, m, game, "mlp"))
+            saved = checkpoints(deep_dir(args, m, game))
             frames = np.mean([int(c["frames"]) for c in saved])
             fair = np.mean([int(c["fair_frames"]) for c in saved]) if all("fair_frames" in c for c in saved) else None
-            cap = _config(run_dir(out, m, game, "mlp")).get("backend", {}).get("deep", {}).get("frames_cap")
+            cap = _config(deep_dir(args, m, game)).get("backend", {}).get("deep", {}).get("frames_cap")
             detail.append(f"| {game} | {m}{f' (cap {cap:,})' if cap else ''} | {s['trials']} | {frames:,.0f} | "
                           f"{'' if fair is None else f'{fair:,.0f}'} | {s['wall_s'] / 60:.1f} min |")
             xs[m], curves[m] = curve(saved)
@@ -168,7 +208,7 @@ def wins_where(args: dict) -> list[str]:
 
     rows = []
     for game in GAMES:
-        deep = {m: final_steps(run_dir(args["out"], m, game, "mlp")) for m in DEEP}
+        deep = {m: final_steps(deep_dir(args, m, game)) for m in DEEP}
         tab = {m: final_steps(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
         deep, tab = ({m: a for m, a in d.items() if a.size} for d in (deep, tab))
         if not deep or not tab:
@@ -196,13 +236,15 @@ def wins_where(args: dict) -> list[str]:
 
 def reading(docs: Path) -> list[str]:
     """The hand-written reading of the runs (``docs/deep_baselines_reading.md``), when there is one."""
-    path = docs / "deep_baselines_reading.md"
+    path = repo_page(docs, "deep_baselines_reading.md")
     return ["", "## Why", "", f"Hand-written, from the runs on this page (`{path.name}`):", "", path.read_text().strip()] \
         if path.exists() else []
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if wants_help(argv):
+        return print_help(help_text())
     try:
         args = parse_args(argv)
         from deepcq.runs.run import check_config
@@ -212,15 +254,15 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         print(f"error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    todo = [(m, g) for g in args["games"] for m in args["methods"]
-            if not is_done(run_dir(args["out"], m, g, "mlp"), args["trials"])]
+    todo = [(m, g) for g in args["games"] for m in args["methods"] if not is_done(deep_dir(args, m, g), args["trials"])]
     print(f"{len(todo)} runs to do on {args['jobs']} jobs")
     t0, failed = time.perf_counter(), []
     todo.sort(key=lambda c: c[1] not in ("cmu", "tunnel_to_goal3"))  # the longest first
     entry = _log(args, None, {"command": "python -m deepcq.deep_baselines " + " ".join(argv),
                               "started": time.strftime("%Y-%m-%d %H:%M"), "wall_s": 0.0, "finished": None}) if todo else None
     for method, game, seconds in launch(args, None, _timed, [(m, g, args["trials"], str(args["out"]), args["extra"],
-                                                               args["pursuit_max_steps"]) for m, g in todo],
+                                                               args["pursuit_max_steps"], args["base_extra"])
+                                                              for m, g in todo],
                                         failed, lambda call: f"run {call[0]} {call[1]}"):
         print(f"{method:6s} {game:16s} {seconds:8.1f} s", flush=True)
         _log(args, entry, {"wall_s": time.perf_counter() - t0, "runs_done": entry["runs_done"] + 1})
@@ -246,8 +288,8 @@ def _log(args: dict, entry: dict | None, update: dict) -> dict:
     return entry
 
 
-def _timed(method, game, trials, out, extra, cap):
-    return method, game, run_one(method, game, "mlp", trials, out, extra, cap)
+def _timed(method, game, trials, out, extra, cap, base_extra):
+    return method, game, run_one(method, game, "mlp", trials, out, extra, cap, base_extra)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Studies of the thesis's future work, each measured with the thesis's protocol and written as one
 section of ``docs/extensions.md``.
 
-    python -m deepcq.extensions STUDY [trials=50] [jobs=1] [out=outputs/extensions] [docs=docs]
+    python -m deepcq.extensions STUDY [trials=50] [jobs=1] [out=outputs/extensions] [docs=outputs/extensions/docs]
                                 [games=a,b] [methods=a,b] [any train.py override, e.g. episodes=2000]
 
 Studies (:data:`STUDIES`): ``partner`` (which matched pair an agent acts on when several match,
@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from deepcq.runs import io as dio
-from deepcq.studies.reproduce import PURSUIT_MAX_STEPS, split_key_values
+from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help
+from deepcq.studies.reproduce import PURSUIT_MAX_STEPS, TAG_RULE, split_key_values, tagged
 from deepcq.runs.rundir import run_name
 
 PAGE = "extensions.md"
@@ -67,8 +68,23 @@ def generated(size: int, n_agents: int, max_trials: int) -> StudyGame:
 
 # -- running cells -------------------------------------------------------------------------------
 
-def cell_dir(out: Path, study: str, game: str, method: str, setting: str, seed: int = 0) -> Path:
-    return Path(out) / study / game / run_name(method, setting, seed)
+def cell_dir(out: Path, study: str, game: str, method: str, setting: str, seed: int = 0, tag: str = "") -> Path:
+    return Path(out) / study / game / tagged(run_name(method, setting, seed), tag)
+
+
+def extra_dir(out: Path, study: str, game: StudyGame, method: str, setting: str, extra: list[str]) -> Path:
+    """The cell's directory with the train.py overrides ``extra``: its own (``...-seed0-<tag>``) where
+    they change a result setting (:func:`deepcq.studies.reproduce.settings_tag`; the study's varied
+    settings cannot be overridden, so the tag depends on the overrides alone)."""
+    from deepcq.studies.reproduce import cell_tag, seed_of
+
+    return cell_dir(out, study, game.label, method, setting, seed_of(extra),
+                    cell_tag(method, game.base, [*game.env, *extra], base_extra=list(game.env)))
+
+
+def study_dir(args: dict, study: str, game: StudyGame, method: str, setting: str) -> Path:
+    """The cell's directory at this invocation's overrides (:func:`extra_dir`)."""
+    return extra_dir(args["out"], study, game, method, setting, args["extra"])
 
 
 def run_cell(study: str, method: str, game: StudyGame, setting: list[str], label: str, trials: int, out: str,
@@ -79,7 +95,7 @@ def run_cell(study: str, method: str, game: StudyGame, setting: list[str], label
 
     cfg = cell_config(method, game.base, game.trials(trials), [*game.env, *setting, *extra])
     t0 = time.perf_counter()
-    run(cfg, cell_dir(Path(out), study, game.label, method, label, cfg["seed"]), log=lambda *_: None)
+    run(cfg, extra_dir(Path(out), study, game, method, label, extra), log=lambda *_: None)
     return method, game.label, label, time.perf_counter() - t0
 
 
@@ -90,7 +106,7 @@ def run_cells(args: dict, study: str, settings: dict[str, list[str]]) -> list[tu
     games = [g for g in args["all_games"] if g.label in args["games"]]
     cells = [(m, g, s) for g in games for m in args["methods"] for s in settings]
     todo = [(m, g, s) for m, g, s in cells
-            if not is_done(cell_dir(args["out"], study, g.label, m, s), g.trials(args["trials"]))]
+            if not is_done(study_dir(args, study, g, m, s), g.trials(args["trials"]))]
     todo.sort(key=lambda c: c[1].max_trials is None)  # the slow (reduced) games first, for the parallel jobs
     print(f"{study}: {len(cells)} cells, {len(cells) - len(todo)} already finished, {len(todo)} to run on "
           f"{args['jobs']} jobs", flush=True)
@@ -125,7 +141,7 @@ def study_cells(args: dict, study: str, settings: dict[str, list[str]]) -> tuple
     """Run the study's cells (:func:`run_cells`); returns them, their :func:`cell_stats` by
     ``(method, game label, setting)``, and the games chosen."""
     cells = run_cells(args, study, settings)
-    stats = {(m, g.label, x): cell_stats(cell_dir(args["out"], study, g.label, m, x)) for m, g, x in cells}
+    stats = {(m, g.label, x): cell_stats(study_dir(args, study, g, m, x)) for m, g, x in cells}
     return cells, stats, [g for g in args["all_games"] if g.label in args["games"]]
 
 
@@ -488,7 +504,7 @@ def escape_study(args: dict) -> str:
             low = MIN_STEPS.get(g.label)
             near = [int((x["final"].mean(axis=1) <= low + 0.5).sum()) for x in (a, b)] if low is not None else None
             at = "–" if near is None else f"{near[0]} / {near[1]}"
-            run, kept, probe_steps = _probes(cell_dir(args["out"], "escape", g.label, m, "probe"), b["trials_done"])
+            run, kept, probe_steps = _probes(study_dir(args, "escape", g, m, "probe"), b["trials_done"])
             p_txt = f"**{_fmt_p(c['p'])}**" if c["verdict"] in ("fewer", "more") else _fmt_p(c["p"])
             lines.append(f"| {g.label} | {low if low is not None else '–'} | {_num(a['steps_mean'])} ± "
                          f"{_num(a['steps_std'])} | {_num(b['steps_mean'])} ± {_num(b['steps_std'])} | "
@@ -571,7 +587,7 @@ def detector_study(args: dict) -> str:
     far = {}
     for m, g, x in cells:
         game = check_config(cell_config(m, g.base, 1, [*g.env]))[0]
-        far[(m, g.label, x)] = _far_pairs(cell_dir(args["out"], "detector", g.label, m, x), stats[(m, g.label, x)]
+        far[(m, g.label, x)] = _far_pairs(study_dir(args, "detector", g, m, x), stats[(m, g.label, x)]
                                           ["trials_done"], game)
     lines = _detector_intro(args, games, n_tests)
     verdicts = {}
@@ -711,8 +727,7 @@ def parse_args(argv: list[str]) -> dict:
         raise ValueError(f"the first argument must be a study, one of {', '.join(STUDIES)}; got {got}")
     study, rest = argv[0], argv[1:]
     all_games, methods, varies = STUDIES[study].games, STUDIES[study].methods, STUDIES[study].varies
-    opts = {"trials": "50", "jobs": "1", "out": str(Path.cwd() / "outputs" / "extensions"), "docs": str(Path.cwd() / "docs"),
-            "games": ",".join(g.label for g in all_games), "methods": ",".join(methods)}
+    opts = defaults(keys(study))
     extra = split_key_values(rest, opts)
     for arg in extra:
         key = arg.partition("=")[0]
@@ -738,8 +753,45 @@ def parse_args(argv: list[str]) -> dict:
             "command": "python -m deepcq.extensions " + " ".join(shlex.quote(a) for a in argv)}
 
 
+def keys(study: str | None = None) -> dict[str, Key]:
+    """The keys of ``python -m deepcq.extensions STUDY`` (the parser's defaults and ``--help``): the
+    games and methods default to the study's own (without a study, a placeholder)."""
+    s = STUDIES.get(study)
+    return {
+        "trials": Key("50", "trials per cell (the slowest games cap theirs; the page says so)"),
+        "jobs": Key("1", "local processes"),
+        "out": Key("outputs/extensions", "the cells' run directories: OUT/STUDY/<game>/<method>-<setting>-seed0, and "
+                                         "OUT/extensions.json", path=True),
+        "docs": Key("outputs/extensions/docs", "where the page goes (docs=docs: the committed page)", path=True),
+        "games": Key(",".join(g.label for g in s.games) if s else "the study's", "games, a comma list"),
+        "methods": Key(",".join(s.methods) if s else "the study's", "methods, a comma list"),
+    }
+
+
+#: about how long each study's defaults take on 2 cores, from the invocations docs/extensions.md records
+#: (its runs used jobs=2; the default jobs=1 takes about twice as long)
+TAKES = {"partner": "about 24 min (jobs=2)", "stop": "about 11 min (jobs=2, over three invocations)",
+         "escape": "under a minute (jobs=2)", "detector": "about 15 min (jobs=2)"}
+
+
+def help_text() -> str:
+    studies = "; ".join(f"{name}: {', '.join(s.games[i].label for i in range(min(3, len(s.games))))}"
+                        f"{', ...' if len(s.games) > 3 else ''} x {', '.join(s.methods)}, varying "
+                        f"{', '.join(s.varies)}" for name, s in STUDIES.items())
+    return key_help("python -m deepcq.extensions STUDY [key=value ...] [any train.py override, e.g. episodes=2000]",
+                    "Studies of the thesis's future work (" + ", ".join(STUDIES) + "), each measured with the "
+                    "thesis's protocol and written as one section of docs/extensions.md.", keys(),
+                    writes=f"run directories under OUT; the study's section of DOCS/{PAGE} (the other sections are "
+                           "kept)",
+                    takes="with the defaults (50 trials) on 2 cores, measured as docs/extensions.md records them: "
+                          + "; ".join(f"{k} {v}" for k, v in TAKES.items()) + "; jobs=1 takes about twice as long",
+                    more=f"studies: {studies}.\n" + TAG_RULE)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if wants_help(argv):
+        return print_help(help_text())
     try:
         args = parse_args(argv)
         from deepcq.studies.reproduce import cell_config

@@ -112,8 +112,12 @@ def learning_table(records: list[dict]) -> str:
 
 
 def learning_main(argv: list[str]) -> list[dict]:
-    ap = argparse.ArgumentParser(prog="python -m deepcq.bench learning",
-                                 description="steps to goal on generated mazes against the optimum")
+    ap = argparse.ArgumentParser(
+        prog="python -m deepcq.bench learning", description="steps to goal on generated mazes against the optimum",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog=f"writes: the table on stdout and, with --json PATH, the records (`{LEARNING_COMMAND}` rewrites the "
+               "committed ones). takes: about 7 minutes with the defaults (docs/figures/learning.json records 403 s on "
+               "the 2-core build machine)")
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--sizes", nargs="+", type=int, default=list(LEARN_SIZES))
     ap.add_argument("--agents", nargs="+", type=int, default=list(LEARN_AGENTS))

@@ -1,6 +1,9 @@
-"""Write docs/results.md and docs/figures/ from the outputs of ``make reproduce`` (never typed).
+"""Write results.md and its figures/ from the outputs of ``make reproduce`` (never typed).
 
-    python -m deepcq.report [--out outputs/thesis] [--docs docs]
+    python -m deepcq.report [--out outputs/thesis] [--docs outputs/report/docs]
+
+The page goes to ``outputs/report/docs/`` unless ``--docs DIR`` is given: ``--docs docs`` (what ``make
+report`` and ``make reproduce`` pass) rewrites the committed ``docs/results.md`` and ``docs/figures/``.
 
 Every table puts our figure beside the thesis's (``deepcq/data/thesis_tables.json``, copied from the
 project's specification, which took them from the thesis's tables 4.3-5.3), with the difference,
@@ -20,6 +23,7 @@ import numpy as np
 from deepcq.viewers import figures
 from deepcq.studies import report_experiments
 from deepcq.studies.claims import CLAIMS, MIN_STEPS, load_results, thesis_tables
+from deepcq.studies.pages import DOCS_RULE, repo_page
 from deepcq.envs.game import THESIS_PURSUIT_IDS, maze_game
 from deepcq.methods import BASELINES, CQ_FAMILY
 from deepcq.studies.reproduce import EXTRA_PURSUIT, MAZES, THESIS_PURSUIT, cell_dir
@@ -170,7 +174,7 @@ def write(out: Path, docs: Path) -> Path:
     lines += pursuit_evidence(results) + [""]
 
     cap_dir = out.parent / "thesis_cap10000"
-    capped = load_results(cap_dir) if cap_dir.exists() else {}
+    capped = load_results(cap_dir, tagged=True) if cap_dir.exists() else {}  # pursuit_max_steps=10000: tagged cells
     if capped:
         lines += ["## Check of the pursuit-cap deviation: deadlock cells at the full 10,000 cap", "",
                   "Produced by `python -m deepcq.reproduce trials=3 games=pursuit5,pursuit6,pursuit7 methods=gcq,gpcq "
@@ -248,7 +252,7 @@ def write(out: Path, docs: Path) -> Path:
     lines += [f"| {e:.1f} | {c[1000 // block - 1]:.3g} | {c[-1]:.3g} | {cum_steps[e][-1]:,.0f} |"
               for e, c in curves.items()] + [""]
 
-    notes = docs / "results_notes.md"
+    notes = repo_page(docs, "results_notes.md")
     if notes.exists():
         lines += [notes.read_text().strip(), ""]
     page = docs / "results.md"
@@ -259,9 +263,19 @@ def write(out: Path, docs: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m deepcq.report", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("outputs") / "thesis")
-    ap.add_argument("--docs", type=Path, default=Path("docs"))
+    ap = argparse.ArgumentParser(
+        prog="python -m deepcq.report", description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="writes: DOCS/results.md and DOCS/figures/ (curves_<game>.png, augmented_tunnel_to_goal.png, "
+               "paths_tunnel_to_goal.png, time_per_step.png, rmse_prelearning.png). " + DOCS_RULE.replace(
+                   "docs=DIR", "--docs DIR").replace("docs=docs", "--docs docs")
+               + ". takes: about a minute, estimated: the page's own experiments (time per step of every method, "
+                 "3,000 episodes each; prelearning RMSE at 10 epsilons x 3 seeds x 10,000 episodes) on one core; "
+                 "the cells are read from OUT, never run")
+    ap.add_argument("--out", type=Path, default=Path("outputs") / "thesis",
+                    help="the reproduce outputs the page is made from (make reproduce)")
+    ap.add_argument("--docs", type=Path, default=Path("outputs") / "report" / "docs",
+                    help="where results.md and figures/ go (--docs docs: the committed page)")
     args = ap.parse_args(argv)
     page = write(args.out, args.docs)
     print(f"wrote {page}")

@@ -34,9 +34,12 @@ are collected and the command exits 1.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -45,6 +48,7 @@ from typing import Callable, Iterable
 from deepcq.runs import io as dio
 from deepcq.methods import BASELINES, CQ_FAMILY
 from deepcq.runs.rundir import run_name
+from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help
 
 #: the repository's Hydra config groups (``configs/`` beside the package, as ``train.py`` reads them)
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -79,8 +83,68 @@ def cell_config(method: str, game: str, trials: int, extra: list[str], pursuit_m
     return OmegaConf.to_container(cfg, resolve=True)
 
 
-def cell_dir(out: Path, method: str, game: str, seed: int = 0) -> Path:
-    return out / game / run_name(method, "tabular", seed)
+def cell_dir(out: Path, method: str, game: str, seed: int = 0, tag: str = "") -> Path:
+    return out / game / tagged(run_name(method, "tabular", seed), tag)
+
+
+def seed_of(extra: list[str]) -> int:
+    """The seed an override list sets (the last ``seed=N``), else the configs' 0: the ``seed<N>`` of a
+    cell's directory name."""
+    seeds = [o.partition("=")[2] for o in extra if o.lstrip("+~").partition("=")[0] == "seed"]
+    return int(seeds[-1]) if seeds and seeds[-1].isdigit() else 0
+
+
+def tagged(name: str, tag: str) -> str:
+    """A cell's directory name: ``name`` at the study's default settings, ``name-<tag>`` at others."""
+    return f"{name}-{tag}" if tag else name
+
+
+#: a cell directory's name at other settings than the study's defaults ends in ``-seed<N>-<8 hex>``
+TAGGED = re.compile(r".+-seed\d+-[0-9a-f]{8}")
+
+
+def is_tagged(name: str) -> bool:
+    return TAGGED.fullmatch(name) is not None
+
+
+def result_view(cfg: dict) -> dict:
+    """The dotted settings of ``cfg`` a resumed run must share (all but ``run.NON_RESULT_KEYS`` and the
+    seed, which the directory's name holds), with the value of every ``run.ADDED_KEYS`` key it lacks."""
+    from deepcq.runs.run import ADDED_KEYS, NON_RESULT_KEYS
+    from deepcq.runs.schema import flatten
+
+    flat = flatten({k: v for k, v in cfg.items() if k not in (*NON_RESULT_KEYS, "seed")})
+    for key, then in ADDED_KEYS.items():
+        if then is not None and not any(k == key or k.startswith(key + ".") for k in flat):
+            flat[key] = then
+    return flat
+
+
+def settings_tag(cfg: dict, base: dict) -> str:
+    """'' when the cell ``cfg`` has the result settings of ``base`` (the same cell at the study's
+    defaults), else 8 hex digits of the settings in which they differ: a cell of other settings gets a
+    directory of its own (``<name>-<tag>``), so it neither refuses to resume the default cell nor
+    mixes with it, and the same settings find their directory again."""
+    a, b = result_view(cfg), result_view(base)
+    diff = {k: a.get(k) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+    if not diff:
+        return ""
+    return hashlib.sha256(json.dumps(diff, sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
+@functools.lru_cache(maxsize=512)
+def _cell_config(method: str, game: str, trials: int, extra: tuple, cap: int) -> str:
+    return json.dumps(cell_config(method, game, trials, list(extra), cap))
+
+
+def cell_tag(method: str, game: str, extra: list[str], cap: int = PURSUIT_MAX_STEPS, base_extra: list[str] = ()) -> str:
+    """:func:`settings_tag` of the cell ``(method, game)`` with the overrides ``extra`` and the pursuit cap
+    ``cap``, against the study's defaults (``base_extra``, the default cap)."""
+    if list(extra) == list(base_extra) and (cap == PURSUIT_MAX_STEPS or not game.startswith("pursuit")):
+        return ""
+    cfg = json.loads(_cell_config(method, game, 1, tuple(extra), cap))
+    base = json.loads(_cell_config(method, game, 1, tuple(base_extra), PURSUIT_MAX_STEPS))
+    return settings_tag(cfg, base)
 
 
 def is_done(run_dir: Path, trials: int) -> bool:
@@ -97,7 +161,8 @@ def run_cell(method: str, game: str, trials: int, out: str, extra: list[str], pu
 
     cfg = cell_config(method, game, trials, extra, pursuit_max_steps)
     t0 = time.perf_counter()
-    run(cfg, cell_dir(Path(out), method, game, cfg["seed"]), log=lambda *_: None)
+    run(cfg, cell_dir(Path(out), method, game, cfg["seed"], cell_tag(method, game, extra, pursuit_max_steps)),
+        log=lambda *_: None)
     return method, game, time.perf_counter() - t0
 
 
@@ -159,7 +224,7 @@ def parse_grid_args(argv: list[str], defaults: dict, allowed_methods: tuple = GR
     (``trials``, ``jobs``, ``pursuit_max_steps`` integers >= 1; ``games``, ``methods`` comma lists,
     checked), ``launcher`` (one of :data:`LAUNCHERS`) and its ``launcher.*`` options
     (``launcher_options``, checked), every other ``key=value`` passed on as a train.py override (``extra``)."""
-    opts, launcher_options = {**defaults, "launcher": "joblib"}, {}
+    opts, launcher_options = {"launcher": "joblib", **defaults}, {}
     extra = []
     for arg in split_key_values(argv, opts, ", launcher.*"):
         key, _, value = arg.partition("=")
@@ -262,17 +327,52 @@ def _submitit_results(executor, fn, calls, failed, describe, poll_s):
             time.sleep(poll_s)
 
 
+def launcher_keys() -> dict[str, Key]:
+    """The ``launcher`` key of the grid commands (reproduce, compare), for their key tables."""
+    return {"launcher": Key("joblib", f"how the runs are launched: {', '.join(LAUNCHERS)}; launcher.KEY=VALUE "
+                                      f"sets a submitit option (KEY: {', '.join(LAUNCHER_OPTIONS)})")}
+
+
+#: ``python -m deepcq.reproduce``'s keys: the parser's defaults and ``--help`` (any other key=value is a
+#: train.py override)
+KEYS = {
+    "trials": Key("50", "trials per cell"),
+    "games": Key(",".join(GAMES), "games, a comma list"),
+    "methods": Key(",".join(GRID_METHODS), "methods, a comma list"),
+    "jobs": Key(str(os.cpu_count() or 1), "local processes (launcher=joblib); default: the CPU count"),
+    "out": Key("outputs/thesis", "the cells' run directories: OUT/<game>/<method>-tabular-seed0", path=True),
+    "pursuit_max_steps": Key(str(PURSUIT_MAX_STEPS), "episode cap of the pursuit cells (10000: the exact protocol)"),
+    **launcher_keys(),
+}
+#: what the grid commands say of their run directories in ``--help``
+TAG_RULE = ("A cell at other result settings than the command's defaults (a train.py override such as episodes=2000, "
+            "another pursuit_max_steps) goes to its own directory, <name>-<8 hex digits of those settings>; the "
+            "same settings find it again and resume it, so two invocations never clear or refuse each other's "
+            "cells. trials=N is no such setting: more trials resume a cell, fewer keep the others on disk.")
+
+
+def help_text() -> str:
+    return key_help("python -m deepcq.reproduce [key=value ...] [any train.py override, e.g. episodes=2000]",
+                    __doc__.splitlines()[0], KEYS,
+                    writes="run directories under OUT (default outputs/thesis/<game>/<method>-tabular-seed0) and the "
+                           "invocation log OUT/reproduce.json; no page (python -m deepcq.report writes docs/results.md)",
+                    takes="about 14 minutes with the defaults on 2 cores (docs/results.md records 14.1 min, 2 jobs); "
+                          "pursuit_max_steps=10000 takes hours",
+                    more=TAG_RULE)
+
+
 def parse_args(argv: list[str]) -> dict:
-    opts = {"trials": "50", "games": ",".join(GAMES), "methods": ",".join(GRID_METHODS), "jobs": str(os.cpu_count() or 1),
-            "out": str(Path.cwd() / "outputs" / "thesis"), "pursuit_max_steps": str(PURSUIT_MAX_STEPS)}
-    args = parse_grid_args(argv, opts)
+    args = parse_grid_args(argv, defaults(KEYS))
     args["out"] = Path(args["out"])
     return args
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if wants_help(argv):
+        return print_help(help_text())
     try:
-        args = parse_args(sys.argv[1:] if argv is None else argv)
+        args = parse_args(argv)
         from deepcq.runs.run import check_config
 
         check_config(cell_config(args["methods"][0], args["games"][0], args["trials"], args["extra"]))  # fail early
@@ -283,7 +383,8 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     cells = [(m, g) for g in args["games"] for m in args["methods"]]
-    todo = [c for c in cells if not is_done(cell_dir(args["out"], *c), args["trials"])]
+    todo = [c for c in cells if not is_done(cell_dir(args["out"], *c, tag=cell_tag(*c, args["extra"], args[
+        "pursuit_max_steps"])), args["trials"])]
     todo.sort(key=lambda c: -_cost(*c))
     where = f"{args['jobs']} jobs" if executor is None else f"{args['launcher']} (one job per cell)"
     print(f"{len(cells)} cells, {len(cells) - len(todo)} already finished, {len(todo)} to run on {where}")

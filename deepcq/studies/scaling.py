@@ -53,7 +53,9 @@ AGENTS = (2, 4, 8)
 #: (method, backend) rows of the scaling study
 SCALING_ROWS = (("independent", "tabular"), ("jsq", "tabular"), ("jsaq", "tabular"), ("gpcq", "tabular"),
                 ("gpcq", "mlp"))
-SCALING_COMMAND = "python -m deepcq.bench scaling --json docs/figures/scaling.json"  # figure: docs/figures/scaling.png
+#: the command behind the committed figure and records (the figure's default is under outputs/)
+SCALING_COMMAND = "python -m deepcq.bench scaling --json docs/figures/scaling.json --figure docs/figures/scaling.png"
+FIGURE = "outputs/bench/docs/figures/scaling.png"
 RECORD_KEYS = ("size", "n_agents", "cells", "method", "backend", "status", "episodes", "agent_steps", "seconds",
                "agent_steps_per_s", "table_bytes", "tracemalloc_peak_bytes", "need_bytes", "augmented_pairs",
                "w2_rows", "dense_bytes", "sparse_bytes", "sparse_rows", "setup_s", "reason")
@@ -463,9 +465,14 @@ def figure(records: list[dict], path: Path, command: str, memory_limit: int) -> 
 
 
 def scaling_main(argv: list[str]) -> list[dict]:
-    ap = argparse.ArgumentParser(prog="python -m deepcq.bench scaling", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m deepcq.bench scaling", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog=f"writes: the figure (--figure; under outputs/ unless told: `{SCALING_COMMAND}` rewrites the committed "
+               "ones) and, with --json PATH, the records. takes: about 8 minutes with the defaults (docs/figures/"
+               "scaling.json records 495 s on the 2-core build machine)")
     ap.add_argument("--json", metavar="PATH", help="write {config, records, fits} as JSON")
-    ap.add_argument("--figure", metavar="PATH", default="docs/figures/scaling.png", help="log-log figure ('' : none)")
+    ap.add_argument("--figure", metavar="PATH", default=FIGURE, help="log-log figure ('' : none)")
     ap.add_argument("--sizes", nargs="+", type=int, default=list(SIZES))
     ap.add_argument("--agents", nargs="+", type=int, default=list(AGENTS))
     ap.add_argument("--methods", nargs="+", default=[row_name(r) for r in SCALING_ROWS], metavar="NAME[-BACKEND]",

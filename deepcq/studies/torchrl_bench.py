@@ -96,7 +96,11 @@ def si(x: float) -> str:
 def main(argv: list[str]) -> list[dict]:
     from deepcq.envs.torchrl_env import GAMES
 
-    ap = argparse.ArgumentParser(prog="python -m deepcq.bench torchrl_env", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m deepcq.bench torchrl_env", description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="writes: the two records on stdout and, with --json PATH, as JSON lines (the committed ones: "
+               "docs/bench_torchrl_env.jsonl). takes: about TAKES with the defaults")
     ap.add_argument("--game", default="isr", choices=GAMES)
     ap.add_argument("--batch-size", type=int, default=256, help="copies of the game in the native env")
     ap.add_argument("--steps", type=int, default=2000, help="timed joint steps of the native env")

@@ -185,17 +185,30 @@ def learning_episode(cfg: dict, run_dir: Path, trial: int, episode: int, env: Gr
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m deepcq.evaluate", description=__doc__.splitlines()[0])
-    ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--trial", type=int, default=0)
+    ap = argparse.ArgumentParser(
+        prog="python -m deepcq.evaluate", description=__doc__.splitlines()[0].split(":")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        epilog="writes: the rollout on stdout, and only the files --gif / --mp4 name (a file the repository tracks, "
+               "such as docs/figures/*.gif, only with --overwrite). takes: a second or two (a replayed --episode: "
+               "the trial's learning up to it, seconds on the thesis's games)")
+    ap.add_argument("run_dir", type=Path, help="a run directory (train.py's or a study's)")
+    ap.add_argument("--trial", type=int, default=0, help="the trial whose tables (or episode) are shown")
     ap.add_argument("--episode", type=int, help="show this learning episode of the trial (replayed) instead of a "
                                                 "greedy rollout of its final tables")
-    ap.add_argument("--max-steps", type=int, default=200)
+    ap.add_argument("--max-steps", type=int, default=200, help="cap of the greedy rollout")
     ap.add_argument("--quiet", action="store_true", help="only print the number of steps")
     ap.add_argument("--gif", type=Path, help="write the rollout as an animated GIF")
     ap.add_argument("--mp4", type=Path, help="write the rollout as an MP4 (needs ffmpeg)")
     ap.add_argument("--fps", type=int, default=3, help="frames per second of --gif / --mp4")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="let --gif / --mp4 replace a file the repository tracks (e.g. the README's docs/figures/*.gif)")
     args = ap.parse_args(argv)
+    from deepcq.studies.pages import refuse_tracked
+
+    for path in filter(None, (args.gif, args.mp4)):
+        if not args.overwrite and (why := refuse_tracked(path)):
+            print(f"error: {why}", file=sys.stderr)
+            return 2
     from deepcq.runs import rundir
     from deepcq.runs.run import ConfigError, DamagedFile, check_config, load_tables, trial_path
 

@@ -27,6 +27,8 @@ AUTO_FIELDS = ("stop", "check_every", "stable_checks")
 SAVE_TABLES = ("all", "first", "none")
 #: bytes; JSQ/JSAQ refuse larger tables before allocating
 DEFAULT_MEMORY_LIMIT = 4 * 2**30
+#: seconds between a trial's mid-trial checkpoints (RunSettings.checkpoint_every)
+DEFAULT_CHECKPOINT_EVERY = 60.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +150,9 @@ class RunSettings:
     max_steps: int = 10_000  # episode cap; capped episodes count as unfinished
     memory_limit: int = DEFAULT_MEMORY_LIMIT  # bytes; JSQ/JSAQ refuse larger tables before allocating
     resume: bool = False  # continue a run in the same directory, keeping finished trials
+    # seconds between mid-trial checkpoints (deepcq.runs.checkpoint): a resumed run continues an interrupted
+    # trial from its last one, bit for bit; 0: at every chunk/round boundary (tests); null: none kept
+    checkpoint_every: float | None = DEFAULT_CHECKPOINT_EVERY
     progress: bool = True  # progress bar
     save_tables: str = "all"  # learned tables in trials/*.npz: all trials, first (trial 0 only) or none
     episodes_csv: bool = True  # write episodes.csv (per-episode records are in trials/*.npz either way)
@@ -161,6 +166,8 @@ class RunSettings:
         c.choices((("save_tables", SAVE_TABLES),))
         if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir):
             c.fail("cache_dir", "a directory path or null")
+        if self.checkpoint_every is not None:
+            c.numbers(("checkpoint_every",), None, lo_open=False)
 
     @classmethod
     def of(cls, cfg: dict) -> "RunSettings":

@@ -30,13 +30,15 @@ from deepcq.backends import Backend, Starts, get_backend
 from deepcq.runs.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
 from deepcq.methods import Method, get_method
-from deepcq.params import AUTO_FIELDS, ESCAPE_KEYS, Params, Prelearn, RunSettings
+from deepcq.params import AUTO_FIELDS, DEFAULT_CHECKPOINT_EVERY, ESCAPE_KEYS, Params, Prelearn, RunSettings
+from deepcq.runs.checkpoint import Checkpoints
 from deepcq.results import DAMAGED, RECORD_FIELDS, TrialResult
 from deepcq.runs.schema import check as check_schema
 from deepcq.runs.schema import flatten
 
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
-NON_RESULT_KEYS = ("resume", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv", "logger")
+NON_RESULT_KEYS = ("resume", "checkpoint_every", "progress", "cache_dir", "hydra", "trials", "save_tables",
+                   "episodes_csv", "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
 #: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
 #: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
@@ -322,17 +324,20 @@ def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method,
                disable=not cfg.get("progress", True), leave=False)
     t0 = time.perf_counter()
     interrupted = False
+    checkpoints = Checkpoints(run_dir, cfg.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY), log)  # mid-trial
     try:  # Ctrl-C anywhere from prelearning (and its compilation) on keeps what finished
         starts = _starts(backend, game, params, settings, cfg["seed"], cache_dir) if method.prelearns and todo else None
         seeds = {i: cfg["seed"] + i for i in todo}
         logger = TrialLogger(cfg, run_dir)
-        for i, result in backend.trials(game, method, params, settings, seeds, starts, bar.update):
+        for i, result in backend.trials(game, method, params, settings, seeds, starts, bar.update, checkpoints):
             save_trial(run_dir, i, result, backend, cfg.get("save_tables", "all"))
+            checkpoints.trial_done(i)
             finished[i] = load_records(run_dir, i)
             logger.log_trial(i, finished[i])
     except KeyboardInterrupt:
         interrupted = True
-        log(f"interrupted: {len(finished)} of {trials} trials finished and kept; rerun with resume=true to continue")
+        log(f"interrupted: {len(finished)} of {trials} trials finished and kept ({checkpoints.reached()}); "
+            "rerun with resume=true to continue")
     finally:
         bar.close()
     records = [finished[i] for i in sorted(finished)]

@@ -67,12 +67,13 @@ def held_by_another(run_dir: Path) -> bool:
 
 
 def clear_results(run_dir: Path) -> None:
-    """A fresh run's first act: no summary, episode table, game stamp or trial of an earlier run is
-    left to be read as this run's."""
+    """A fresh run's first act: no summary, episode table, game stamp, trial or mid-trial checkpoint
+    of an earlier run is left to be read as this run's."""
     for name in RESULT_FILES:
         (run_dir / name).unlink(missing_ok=True)
     for old in sorted((run_dir / "trials").glob("trial_*")):
         old.unlink()
+    shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # mid-trial states of the earlier run
     shutil.rmtree(run_dir / LOGS, ignore_errors=True)  # a logger's files of the earlier run
 
 

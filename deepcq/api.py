@@ -346,7 +346,8 @@ class Policy:
 
     def __call__(self, observations: Mapping) -> dict[str, int]:
         if not isinstance(observations, Mapping):
-            raise ValueError(f"observations must be a dict of agent name to local state, got {type(observations).__name__}")
+            raise ValueError("observations must be a dict of agent name to local state, got "
+                             f"{type(observations).__name__}")
         S = self.game.n_states
         index = {name: i for i, name in enumerate(self.agents)}
         if set(observations) >= set(self.agents):
@@ -447,7 +448,8 @@ def _tabular_policy(run: Run, trial: int, game, family: str, what: str) -> Polic
         raise _no_tables(run, trial)
     q, n = tables["q"], game.n_agents
     if family == "cq" or family == "independent":
-        choose = _cq_chooser(q, tables.get("aug_pairs", np.zeros((0, 5), np.int64)), tables.get("aug_q", np.zeros((0, 4))))
+        choose = _cq_chooser(q, tables.get("aug_pairs", np.zeros((0, 5), np.int64)),
+                             tables.get("aug_q", np.zeros((0, 4))))
         return Policy(run, trial, game, choose, what)
     # the tabular joint state codes each agent by its cell when the target is fixed, else by its local state
     if game.random_placement:

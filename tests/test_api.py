@@ -66,7 +66,8 @@ def test_train_uses_the_cli_s_run_directory_and_writes_hydra_s_files(tmp_path, m
     given = dict(TINY, epsilon=0.2, **{"rewards.collision": -5.0})
     strings = api.overrides(method="gcq", env="tunnel_to_goal", backend="tabular", **given)
     assert strings == ["method=gcq", "env=tunnel_to_goal", "backend=tabular", "experiment=quick", "trials=1",
-                       "episodes=50", "prelearn.episodes=200", "progress=false", "epsilon=0.2", "rewards.collision=-5.0"]
+                       "episodes=50", "prelearn.episodes=200", "progress=false", "epsilon=0.2",
+                       "rewards.collision=-5.0"]
     with initialize_config_dir(version_base="1.3", config_dir=str(ROOT / "configs")):
         full = compose(config_name="config", overrides=strings, return_hydra_config=True)
     run = deepcq.train("gcq", **given)
@@ -101,6 +102,17 @@ def test_bad_settings_raise_the_cli_s_one_line(settings, cli, expected, cli_erro
 def test_values_hydra_cannot_take_are_refused_in_one_line(settings, expected):
     with pytest.raises(deepcq.ConfigError, match=re.escape(expected)):
         deepcq.train(**settings)
+
+
+def test_import_deepcq_stays_light():
+    """The API's names are there, but neither deepcq.api nor torch is imported until one is used."""
+    import subprocess
+    import sys
+
+    code = ("import sys, deepcq; assert callable(deepcq.__dict__.get('__getattr__')) and 'train' in dir(deepcq); "
+            "print(sorted(m for m in ('deepcq.api', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_python_values_become_overrides_hydra_reads_back_as_given():
@@ -154,8 +166,8 @@ def test_a_policy_acts_on_an_augmented_pair_with_a_finished_partner():
         fresh({"agent_1": 0})
 
 
-MLP_TINY = dict(backend="mlp", experiment="quick", trials=1, episodes=20, prelearn={"episodes": 100}, max_steps=100,
-                progress=False)
+MLP_TINY = dict(backend={"name": "mlp", "hidden": [32]}, experiment="quick", trials=1, episodes=10,
+                prelearn={"episodes": 100}, max_steps=60, progress=False)
 
 
 def plain(x) -> bool:
@@ -179,7 +191,7 @@ def test_an_mlp_run_s_checkpoint_rebuilds_its_networks_and_its_policy_acts(tmp_p
     arch = saved["architecture"]
     S = run.game().n_states
     assert plain(arch) and arch["method"] == "jsq" and arch["n_agents"] == 2 and arch["n_states"] == S
-    assert arch["nets"]["sizes"] == [2 * S, 64, 64, 4] and arch["backend"]["hidden"] == [64, 64]
+    assert arch["nets"]["sizes"] == [2 * S, 32, 4] and arch["backend"]["hidden"] == [32]
     nets = networks(saved, arch)["nets"]
     eye, codes = torch.eye(S), torch.arange(S * S)
     with torch.no_grad():  # each agent's network on the joint state (both agents' one-hots), code s_1 + S s_2

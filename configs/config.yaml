@@ -19,9 +19,11 @@ defaults:
 
 hydra:
   run:
-    dir: outputs/${experiment.name}/${env.name}/${run_name:${method.name},${backend.name},${seed}}
+    # <method>-<backend>-seed<seed>-<digest of every result-affecting setting>[,<the overrides typed>]:
+    # two runs that differ in a result never share a directory (deepcq/runs/rundir.py run_dir_name)
+    dir: ${run_dir:outputs/${experiment.name}/${env.name}}
   sweep:
     dir: outputs/${experiment.name}
-    subdir: ${env.name}/${run_name:${method.name},${backend.name},${seed}}
+    subdir: ${sweep_subdir:${env.name}}
   job:
     chdir: false

@@ -35,10 +35,10 @@ DEFAULT_CHECKPOINT_EVERY = 60.0
 class Prelearn:
     """Single-agent phase: Q-learning with a high epsilon, recording expected rewards."""
 
-    episodes: int = 10_000
-    epsilon: float = 0.8
-    alpha: float = 0.1
-    gamma: float = 1.0
+    episodes: int = 10_000  # single-agent episodes of each agent (under stop=auto: the most it runs)
+    epsilon: float = 0.8  # exploration, high so that every state-action's expected reward ER_k gets samples
+    alpha: float = 0.1  # learning rate of the single-agent Q-updates
+    gamma: float = 1.0  # discount factor of the single-agent phase
     per_trial: bool = False  # the thesis prelearns once per game and shares it over trials
     stop: str = "fixed"  # the thesis runs all ``episodes``; ``auto`` stops once converged, ``episodes`` the cap
     check_every: int = 100  # auto: episodes between convergence checks
@@ -50,12 +50,12 @@ class Prelearn:
 class Params:
     """Multi-agent phase parameters; ``episodes=None`` means the method's thesis budget."""
 
-    episodes: int | None = None
-    epsilon: float = 0.1
-    alpha: float = 0.1
-    gamma: float = 1.0
-    window: int = 20
-    p_th: float = 0.01
+    episodes: int | None = None  # multi-agent episodes of a trial; None: the method's thesis budget (CQ family 10,000, baselines 20,000)
+    epsilon: float = 0.1  # epsilon-greedy exploration of the multi-agent phase
+    alpha: float = 0.1  # learning rate of the Q-updates
+    gamma: float = 1.0  # discount factor
+    window: int = 20  # rewards in each window the detector's t-tests compare (and that ER_k averages)
+    p_th: float = 0.01  # a window differs significantly (interference) below this p-value
     partner: str = "random"  # the thesis draws the matched pair uniformly
     escape: str = "none"  # the thesis; probe: deepcq.tabular.escape (wU methods)
     escape_after: int = 500  # probe: the episode of the first probe (the gaps then double)
@@ -63,7 +63,7 @@ class Params:
     escape_window: int = 100  # probe: episodes compared before and after
     detector: str = "reward"  # the thesis; return: the one-step return against the prelearned values
     detector_effect: float = 0.5  # return: the least mean difference a window must show (half a move)
-    prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)
+    prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)  # the single-agent phase (prelearn.*)
 
     def __post_init__(self):
         check_params(self)
@@ -146,10 +146,12 @@ class RunSettings:
     """The run's own settings (top-level keys of the run config beside :class:`Params`'s)."""
 
     seed: int = 0  # trial i uses seed + i
-    trials: int = 50
+    trials: int = 50  # independent trials of the run, trial i seeded seed + i (the thesis: 50)
     max_steps: int = 10_000  # episode cap; capped episodes count as unfinished
     memory_limit: int = DEFAULT_MEMORY_LIMIT  # bytes; JSQ/JSAQ refuse larger tables before allocating
     resume: bool = False  # continue a run in the same directory, keeping finished trials
+    overwrite: bool = False  # redo a run whose directory holds a finished run (or another configuration's results)
+    verbose: bool = False  # print the whole summary (summary.json) at the end, not one line
     # seconds between mid-trial checkpoints (deepcq.runs.checkpoint): a resumed run continues an interrupted
     # trial from its last one, bit for bit; 0: at every chunk/round boundary (tests); null: none kept
     checkpoint_every: float | None = DEFAULT_CHECKPOINT_EVERY
@@ -162,7 +164,7 @@ class RunSettings:
         c = Checks(self, "")
         c.ints(("seed",), lo=0)
         c.ints(("trials", "max_steps", "memory_limit"))
-        c.flags(("resume", "progress", "episodes_csv"))
+        c.flags(("resume", "overwrite", "verbose", "progress", "episodes_csv"))
         c.choices((("save_tables", SAVE_TABLES),))
         if self.cache_dir is not None and (not isinstance(self.cache_dir, str) or not self.cache_dir):
             c.fail("cache_dir", "a directory path or null")

@@ -40,10 +40,11 @@ def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
     return h.hexdigest()[:20]
 
 
-def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None) -> Prelearned:
-    """Prelearned tables, cached by every parameter that affects them (never reused across others)."""
+def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None, show: bool = False) -> Prelearned:
+    """Prelearned tables, cached by every parameter that affects them (never reused across others);
+    ``show``: a progress bar while they are computed."""
     if cache_dir is None:
-        return prelearn(game, pre, seed)
+        return _prelearn_shown(game, pre, seed, show)
     path = Path(cache_dir) / f"{game.name}-{game_digest(game, pre, seed)}.npz"
     if path.exists():
         try:
@@ -51,9 +52,18 @@ def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None
                 return Prelearned(z["q"], z["er"], z["er_n"], z["steps"])
         except DAMAGED as exc:
             warn_damaged_cache(path, exc)
-    result = prelearn(game, pre, seed)
+    result = _prelearn_shown(game, pre, seed, show)
     dio.savez(path, **dataclasses.asdict(result))
     return result
+
+
+def _prelearn_shown(game: Game, pre: Prelearn, seed: int, show: bool) -> Prelearned:
+    from tqdm import tqdm
+
+    runs = 1 if game.kind == "pursuit" else game.n_agents
+    with tqdm(total=runs * pre.episodes, desc=f"prelearning {game.name} (tables, seed {seed})", unit="ep",
+              disable=not show, leave=False) as bar:
+        return prelearn(game, pre, seed, progress=bar.update)
 
 
 def warn_damaged_cache(path: Path, exc: Exception) -> None:

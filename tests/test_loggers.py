@@ -86,7 +86,7 @@ def test_wandb_offline_run_files(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     d, recs = logged_run(tmp_path, "wandb")
-    runs = sorted((d / "logs" / "wandb" / "wandb").glob("offline-run-*"))
+    runs = sorted((d / "logs" / "wandb").glob("offline-run-*"))
     assert len(runs) == 2
     want = sorted(rec["steps"].tolist() for rec in recs)
     # W&B's service process writes the run files; on a loaded machine it can still be writing when

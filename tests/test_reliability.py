@@ -86,8 +86,8 @@ def test_1_a_second_run_into_a_held_directory_refuses_and_a_killed_run_leaves_no
         long.send_signal(signal.SIGKILL)
         long.wait()
     assert not rundir.held_by_another(d)
-    summary = runmod.run(config("method=independent", "env=cmu", "seed=5", "trials=1", *QUICK,
-                                f"cache_dir={tmp_path / 'c'}"), d, log=quiet)
+    summary = runmod.run(config("method=independent", "env=cmu", "seed=5", "trials=1", *QUICK, "overwrite=true",
+                                f"cache_dir={tmp_path / 'c'}"), d, log=quiet)  # the killed run's checkpoint is another's
     assert summary["seed"] == 5 and summary["complete"]
 
 
@@ -119,18 +119,22 @@ def test_3_resume_refuses_a_run_directory_made_for_another_game(tmp_path):
 
 
 # 4 -----------------------------------------------------------------------------------------------
-def test_4_a_fresh_run_removes_the_old_results_before_it_starts(tmp_path, monkeypatch):
+def test_4_a_run_with_other_settings_refuses_and_overwrite_removes_the_old_results_first(tmp_path, monkeypatch):
     cfg = config("method=gpcq", "env=isr", "trials=2", *QUICK, f"cache_dir={tmp_path / 'c'}", "logger=csv")
     d = tmp_path / "run"
     runmod.run(cfg, d, log=quiet)
     assert (d / "summary.json").exists() and (d / "logs" / "csv").is_dir()
+    before = sorted(p.name for p in d.rglob("*"))
+    with pytest.raises(runmod.ConfigError, match="holds the results of another configuration .*seed: 0 there, 3 here"):
+        runmod.run(dict(cfg, seed=3), d, log=quiet)
+    assert sorted(p.name for p in d.rglob("*")) == before  # nothing deleted
 
     def interrupted(*_a, **_k):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(prelearning, "cached_prelearn", interrupted)
     with pytest.raises(SystemExit):
-        runmod.run(dict(cfg, seed=3), d, log=quiet)
+        runmod.run(dict(cfg, seed=3, overwrite=True), d, log=quiet)
     assert not (d / "summary.json").exists() and not (d / "episodes.csv").exists()
     assert not list((d / "trials").glob("trial_*")) and not (d / "logs").exists()
     assert (d / "config.yaml").exists() and "seed: 3" in (d / "config.yaml").read_text()
@@ -196,8 +200,8 @@ def test_8_ctrl_c_during_prelearning_is_one_clean_line(tmp_path, monkeypatch):
     lines = []
     with pytest.raises(SystemExit) as exit_info:
         runmod.run(cfg, tmp_path / "run", log=lines.append)
-    assert exit_info.value.code == 130 and lines == [
-        "interrupted: 0 of 2 trials finished and kept; rerun with resume=true to continue"]
+    assert exit_info.value.code == 130 and lines[0].startswith("gpcq on isr (2 agents), backend tabular: 2 trials")
+    assert lines[1:] == ["interrupted: 0 of 2 trials finished and kept; rerun with resume=true to continue"]
 
 
 def test_8_sigint_while_starting_or_prelearning_gives_no_traceback(tmp_path):
@@ -250,7 +254,7 @@ def test_9_directories_that_cannot_be_made_are_one_line(tmp_path):
 def test_16_train_py_runs_from_any_working_directory_and_writes_there(tmp_path):
     proc = train("method=cq", "trials=1", *QUICK, cwd=tmp_path, script=str(ROOT / "train.py"))
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert list(tmp_path.glob("outputs/quick/tunnel_to_goal/cq-tabular-seed0/summary.json"))
+    assert list(tmp_path.glob("outputs/quick/tunnel_to_goal/cq-tabular-seed0-*/summary.json"))
     assert (tmp_path / ".cache" / "prelearn").is_dir()
 
 

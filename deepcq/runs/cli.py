@@ -3,6 +3,8 @@ creates or writes anything."""
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import sys
 from pathlib import Path
 
@@ -25,9 +27,33 @@ def _variants(overrides: list[str]) -> list[list[str]]:
     return variants
 
 
-def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
+def sweep_argv(argv: list[str]) -> list[str]:
+    """``argv`` as Hydra is to run it: in a sweep (``-m``), a ``hydra.run.dir=X`` the user gave (which a
+    sweep would ignore) becomes every job's directory, ``X`` resolved per job (``hydra.sweep.dir=.``,
+    ``hydra.sweep.subdir=X``); its jobs must then not collide (:func:`precheck_overrides`)."""
+    if not any(a in ("-m", "--multirun") for a in argv):
+        return list(argv)
+    out = []
+    for a in argv:
+        if a.startswith("hydra.run.dir="):
+            out += ["hydra.sweep.dir=.", "hydra.sweep.subdir=" + a.split("=", 1)[1]]
+        else:
+            out.append(a)
+    return out
+
+
+@dataclasses.dataclass
+class Job:
+    """One job of a sweep as the pre-check composed it: the overrides that vary, and its run directory."""
+
+    varying: dict
+    run_dir: Path
+
+
+def precheck_overrides(argv: list[str], config_dir: str | Path) -> list[Job] | None:
     """Compose the config with ``argv``'s overrides and check it, the run directory included; on
-    failure print one line and exit 2."""
+    failure print one line and exit 2.  A sweep's jobs (``-m``) are returned, each with its directory
+    (no two may share one); None for a single run."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf import OmegaConf
@@ -49,10 +75,64 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> None:
                 check_config(OmegaConf.to_container(cfg, resolve=True))
             if not multirun:
                 full = compose(config_name="config", overrides=overrides + hydra_overrides, return_hydra_config=True)
-                _check_run_dir(Path(full.hydra.run.dir))
+                run_dir = Path(full.hydra.run.dir)
+                _check_run_dir(run_dir)
+                _check_held(_plain(full), run_dir)
+                return None
+            jobs = _sweep_jobs(overrides, hydra_overrides)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
         print(f"error: {_one_line(exc, config_dir, overrides)}", file=sys.stderr)
         sys.exit(2)
+    return jobs
+
+
+def _plain(full) -> dict:
+    """The resolved run config of a config composed with its ``hydra`` node (the node left out)."""
+    from omegaconf import OmegaConf
+
+    return {k: OmegaConf.to_container(full[k], resolve=True) if OmegaConf.is_config(full[k]) else full[k]
+            for k in full if k != "hydra"}
+
+
+def _sweep_jobs(overrides: list[str], hydra_overrides: list[str]) -> list[Job]:
+    """Every job of the sweep (the product of the sweeps' values, as Hydra's basic sweeper makes it) with
+    its directory; a one-line error when two jobs would share one or one would meet another
+    configuration's results (inside a compose context)."""
+    from hydra import compose
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf, open_dict
+
+    [batch] = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(overrides), None)
+    jobs, seen = [], {}
+    for num, job in enumerate(batch):
+        full = compose(config_name="config", overrides=job + hydra_overrides, return_hydra_config=True)
+        with open_dict(full):
+            OmegaConf.update(full, "hydra.job.num", num, force_add=True)
+        run_dir = Path(str(full.hydra.sweep.dir)) / str(full.hydra.sweep.subdir)
+        key = str(Path(os.path.abspath(run_dir)))
+        if key in seen:
+            raise ValueError(f"jobs {' '.join(seen[key])} and {' '.join(job)} of this sweep would share the run "
+                             f"directory {run_dir}; put ${{...}} of what differs in hydra.run.dir or hydra.sweep.subdir")
+        seen[key] = job
+        _check_run_dir(run_dir)
+        _check_held(_plain(full), run_dir)
+        jobs.append(Job(dict(o.split("=", 1) for o in job), run_dir))
+    varying = {k for k in (jobs[0].varying if jobs else {}) if len({j.varying.get(k) for j in jobs}) > 1}
+    for j in jobs:
+        j.varying = {k: v for k, v in j.varying.items() if k in varying}
+    return jobs
+
+
+def _check_held(cfg: dict, run_dir: Path) -> None:
+    """Before Hydra writes its ``.hydra`` folder into ``run_dir``: refuse (one line) a directory that holds
+    another configuration's results or an unfinished run of this one, as the run itself would."""
+    from deepcq.runs import run as runmod
+
+    if cfg.get("overwrite") or cfg.get("resume") or not run_dir.is_dir():
+        return
+    game, _, _ = runmod.check_config(cfg)
+    runmod.existing_run(cfg, run_dir, game).refuse()
 
 
 def _override_values(cfg, overrides: list[str]) -> dict:

@@ -26,6 +26,35 @@ def layout_tag(spec) -> str:
         return stem
 
 
+def _job(root) -> tuple[dict, list[str]]:
+    """The resolved run config (without ``hydra``) and the command line's overrides of the job ``root``."""
+    from omegaconf import OmegaConf
+
+    cfg = {k: OmegaConf.to_container(root[k], resolve=True) if OmegaConf.is_config(root[k]) else root[k]
+           for k in root if k != "hydra"}
+    overrides = list(OmegaConf.select(root, "hydra.overrides.task", default=None) or [])
+    return cfg, overrides
+
+
+def run_dir(parent, *, _root_) -> str:
+    """``hydra.run.dir``: ``parent/<name>`` (:func:`deepcq.runs.rundir.run_dir_name`)."""
+    from deepcq.runs.rundir import run_dir_name
+
+    cfg, overrides = _job(_root_)
+    return f"{parent}/{run_dir_name(parent, cfg, overrides)}"
+
+
+def sweep_subdir(parent, *, _root_) -> str:
+    """``hydra.sweep.subdir``: ``parent/<name>`` under the sweep's directory (each job its own)."""
+    from omegaconf import OmegaConf
+
+    from deepcq.runs.rundir import run_dir_name
+
+    cfg, overrides = _job(_root_)
+    sweep_dir = OmegaConf.select(_root_, "hydra.sweep.dir", default=".")
+    return f"{parent}/{run_dir_name(Path(str(sweep_dir)) / str(parent), cfg, overrides)}"
+
+
 def register() -> None:
     from omegaconf import OmegaConf
 
@@ -35,3 +64,6 @@ def register() -> None:
         from deepcq.runs.rundir import run_name
 
         OmegaConf.register_new_resolver("run_name", run_name)
+    if not OmegaConf.has_resolver("run_dir"):
+        OmegaConf.register_new_resolver("run_dir", run_dir)
+        OmegaConf.register_new_resolver("sweep_subdir", sweep_subdir)

@@ -4,9 +4,11 @@ and no result file of an earlier run left beside a fresh one (docs/reliability.m
 from __future__ import annotations
 
 import contextlib
+import glob
 import hashlib
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -19,6 +21,66 @@ GAME_STAMP = "game.json"
 LOGS = "logs"  # deepcq.runs.loggers writes under it
 #: result files a fresh run removes before it starts (``trials/`` is emptied too)
 RESULT_FILES = ("summary.json", "episodes.csv", GAME_STAMP)
+
+
+#: settings that change no result (dotted prefixes): a run's directory name and digest leave them out, so a
+#: rerun that differs only in them finds its earlier run (docs/reliability.md, "Run directories")
+RESULT_FREE = ("logger", "progress", "resume", "overwrite", "verbose", "checkpoint_every", "cache_dir", "hydra",
+               "experiment", "backend.num_threads", "backend.batch_trials")
+#: what the path spells out already (``<experiment>/<env>/<method>-<backend>-seed<seed>``): not repeated
+#: in the name's readable part
+IN_PATH = ("method", "backend", "env", "seed", "experiment")
+DIGEST_LEN = 8
+NAME_PART_MAX = 80  # characters of the readable part (the overrides); the digest tells longer ones apart
+
+
+def _free(key: str, keys: tuple[str, ...]) -> bool:
+    return any(key == k or key.startswith(k + ".") for k in keys)
+
+
+def result_settings(cfg: dict) -> dict:
+    """The dotted settings of ``cfg`` that can change a result (all but :data:`RESULT_FREE`)."""
+    from deepcq.runs.schema import flatten
+
+    return {k: v for k, v in flatten(cfg).items() if not _free(k, RESULT_FREE)}
+
+
+def config_digest(cfg: dict) -> str:
+    """A short digest of every result-affecting setting of the resolved config ``cfg``."""
+    text = json.dumps(result_settings(cfg), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:DIGEST_LEN]
+
+
+def overrides_part(overrides: list[str]) -> str:
+    """The readable part of a run directory's name: the command line's result-affecting overrides, sorted,
+    ``key=value`` joined by commas, each value and the whole shortened when long."""
+    parts = []
+    for text in overrides:
+        key, sep, value = text.lstrip("+~").partition("=")
+        key = key.split("@")[0]
+        if not sep or _free(key, RESULT_FREE) or _free(key, IN_PATH) or key.startswith("hydra"):
+            continue
+        value = re.sub(r"[^A-Za-z0-9_.,+=-]", "_", value)
+        parts.append(f"{key}={value if len(value) <= 24 else value[:23] + '~'}")
+    part = ",".join(sorted(parts))
+    return part if len(part) <= NAME_PART_MAX else part[: NAME_PART_MAX - 1] + "~"
+
+
+def run_dir_name(parent: str | Path, cfg: dict, overrides: list[str]) -> str:
+    """``<method>-<backend>-seed<seed>-<digest>[,<overrides>]``: the name of the run directory of ``cfg``
+    under ``parent``.  Two configurations that differ in a result never share it (the digest); one that
+    differs only in how it was typed (``epsilon=0.1`` given or left at its default, overrides reordered)
+    finds the directory an earlier run of it made."""
+    head = f"{run_name(cfg['method']['name'], cfg['backend']['name'], cfg['seed'])}-{config_digest(cfg)}"
+    try:
+        earlier = sorted(p.name for p in Path(parent).glob(f"{glob.escape(head)}*")
+                         if p.is_dir() and (p.name == head or p.name.startswith(head + ",")))
+    except OSError:
+        earlier = []
+    if earlier:
+        return earlier[0]
+    part = overrides_part(overrides)
+    return f"{head},{part}" if part else head
 
 
 def run_name(method: str, variant: str, seed: int | str) -> str:
@@ -66,15 +128,17 @@ def held_by_another(run_dir: Path) -> bool:
     return False
 
 
-def clear_results(run_dir: Path) -> None:
+def clear_results(run_dir: Path, logs: bool = False) -> None:
     """A fresh run's first act: no summary, episode table, game stamp, trial or mid-trial checkpoint
-    of an earlier run is left to be read as this run's."""
+    of an earlier run is left to be read as this run's.  The loggers' files go only with ``logs`` (``overwrite=true``): a
+    logger switch never removes another logger's files."""
     for name in RESULT_FILES:
         (run_dir / name).unlink(missing_ok=True)
     for old in sorted((run_dir / "trials").glob("trial_*")):
         old.unlink()
     shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)  # mid-trial states of the earlier run
-    shutil.rmtree(run_dir / LOGS, ignore_errors=True)  # a logger's files of the earlier run
+    if logs:
+        shutil.rmtree(run_dir / LOGS, ignore_errors=True)  # the loggers' files of the run it replaces
 
 
 def clear_partial_writes(run_dir: Path) -> None:

@@ -1,0 +1,118 @@
+"""What a run tells its user before and while it works: the first line (method, game, backend, budget,
+run directory), and the one-off compilation of the numba loops on a fresh install, shown as a phase of
+its own with an estimated bar instead of a silent minute at "0/1000"."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+
+#: the loops each kind of run calls first, ``(module, function names)``, and about how long compiling
+#: them takes on two laptop cores (``find deepcq -name '*.nb[ci]' -delete && time python -m deepcq.warmup PART``)
+COMPILED = {
+    "tabular": (("deepcq.tabular.kernels", ("prelearn", "cq_run", "baseline_run")), 45),
+    "mlp-cq": (("deepcq.neural.kernels", ("cq_segments",)), 40),
+    "mlp-others": (("deepcq.neural.kernels", ("base_segments",)), 30),
+}
+
+
+def warm_part(backend: str, family: str) -> str:
+    """The :mod:`deepcq.warmup` part that compiles what a run of ``family`` on ``backend`` calls."""
+    if backend == "tabular":
+        return "tabular"
+    return "mlp-cq" if family == "cq" else "mlp-others"
+
+
+def is_compiled(part: str) -> bool:
+    """Whether numba's on-disk cache holds the loops of ``part`` (a fresh install holds none)."""
+    import importlib
+
+    (module, names), _ = COMPILED[part]
+    mod = importlib.import_module(module)
+    for name in names:
+        try:
+            if not os.path.exists(getattr(mod, name)._cache._cache_file._index_path):
+                return False
+        except AttributeError:  # another numba's internals: assume compiled, as the loops will say nothing
+            return True
+    return True
+
+
+def compile_once(backend: str, family: str, progress: bool, log=print) -> None:
+    """On a fresh install, compile the run's loops first (:func:`deepcq.warmup.warm`), with a bar
+    that shows the elapsed time against the usual compile time."""
+    global _COMPILING
+    part = warm_part(backend, family)
+    if _COMPILING or family == "deep" or is_compiled(part):  # deep: torch's networks, no numba loop of note
+        return
+    from deepcq import warmup
+
+    _, estimate = COMPILED[part]
+    log(f"compiling the {part} loops with numba: once per install, about {estimate} s")
+    _COMPILING = True
+    try:
+        with estimated_bar(f"compiling ({part}, once per install)", estimate, progress):
+            warmup.warm(part)
+    finally:
+        _COMPILING = False
+
+
+_COMPILING = False  # the warm-up's own tiny runs do not compile again
+
+
+@contextlib.contextmanager
+def estimated_bar(desc: str, estimate_s: float, show: bool = True):
+    """A bar over the seconds a phase usually takes (it stops at 99 % if the phase takes longer, and
+    completes when it ends): a wait whose length cannot be measured as it goes, still shown with an ETA."""
+    if not show:
+        yield
+        return
+    from tqdm import tqdm
+
+    total = max(1, int(estimate_s))
+    bar = tqdm(total=total, desc=desc, unit="s", bar_format="{desc}: {percentage:3.0f}%|{bar}| {n}/{total} s "
+               "[{elapsed}<{remaining}, estimated]")
+    stop = threading.Event()
+
+    def tick():
+        t0 = time.monotonic()
+        while not stop.wait(0.5):
+            bar.n = min(total - 1, int(time.monotonic() - t0))
+            bar.refresh()
+
+    thread = threading.Thread(target=tick, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        bar.n = total
+        bar.close()
+
+
+def first_line(cfg: dict, method, backend: str, game, params, run_dir, episodes: int, settings=None) -> str:
+    """``gpcq on tunnel_to_goal (2 agents), backend tabular: 3 trials x 1000 episodes (cap 10000 steps),
+    prelearning 3000 episodes per agent -> DIR``, with a hint where the budget is the thesis's whole protocol."""
+    trials = cfg["trials"]
+    line = (f"{method.name} on {game.name} ({game.n_agents} agents), backend {backend}: {trials} trial"
+            f"{'s' if trials != 1 else ''} x {episodes} episodes (cap {cfg['max_steps']} steps)")
+    if method.prelearns:
+        line += f", prelearning {params.prelearn.episodes} episodes per agent"
+        if params.prelearn.stop == "auto":
+            line += " at most"
+    if method.family == "deep" and settings is not None:
+        frames = settings.deep.frames
+        if frames == "cq":
+            line += (", frames: as many as tabular gpcq spends on this game (fair budget: its prelearning and "
+                     "multi-agent joint steps), counted per trial over its copies of the game; a trial runs until "
+                     f"both its frames are spent and {episodes} episodes have finished")
+        elif frames is not None:
+            line += (f", {frames} frames per trial (joint steps over its copies of the game); a trial runs until "
+                     f"both are spent and {episodes} episodes have finished")
+    line += f" -> {run_dir}"
+    if (cfg.get("experiment") or {}).get("name") == "thesis" and trials >= 50:
+        line += "\n  (the thesis's full protocol; experiment=quick runs a small budget, trials=N fewer trials)"
+    return line

@@ -15,6 +15,7 @@ interrupted run keeps what it finished and continues from there.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import json
@@ -25,7 +26,7 @@ import numpy as np
 
 from deepcq.runs import io as dio
 from deepcq import prelearning
-from deepcq.runs import rundir
+from deepcq.runs import phases, rundir
 from deepcq.backends import Backend, Starts, get_backend
 from deepcq.runs.loggers import TrialLogger, check_logger
 from deepcq.envs.game import Game, maze_game, pursuit_game
@@ -37,8 +38,8 @@ from deepcq.runs.schema import check as check_schema
 from deepcq.runs.schema import flatten
 
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
-NON_RESULT_KEYS = ("resume", "checkpoint_every", "progress", "cache_dir", "hydra", "trials", "save_tables",
-                   "episodes_csv", "logger")
+NON_RESULT_KEYS = ("resume", "overwrite", "verbose", "checkpoint_every", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv",
+                   "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
 #: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
 #: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
@@ -226,12 +227,13 @@ def learning_curve(records: list[dict], block: int = 100) -> np.ndarray:
     return steps[:, : n_blocks * block].reshape(len(records), n_blocks, block).mean(axis=2).mean(axis=0)
 
 
-def _starts(backend: Backend, game: Game, params: Params, settings, seed: int, cache_dir: Path) -> Starts:
+def _starts(backend: Backend, game: Game, params: Params, settings, seed: int, cache_dir: Path,
+            show: bool = False) -> Starts:
     """What the CQ-family trials start from: the tabular prelearned tables (cached, shared by every
     backend) and the backend's own prelearning on top; once for all trials unless ``per_trial``."""
 
     def of_seed(s: int):
-        pre = prelearning.cached_prelearn(game, params.prelearn, s, cache_dir)
+        pre = prelearning.cached_prelearn(game, params.prelearn, s, cache_dir, show)
         return backend.prelearn(game, params, settings, s, cache_dir, pre)
 
     return Starts(of_seed=of_seed) if params.prelearn.per_trial else Starts(shared=of_seed(seed))
@@ -269,6 +271,76 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
     rundir.check_game_stamp(run_dir, game)
 
 
+@dataclasses.dataclass
+class Held:
+    """What a run directory holds for the configuration about to run in it (:func:`existing_run`)."""
+
+    run_dir: Path
+    state: str  # empty (nothing finished), complete, unfinished (some trials finished), other (another configuration's)
+    summary: dict | None = None
+    records: list = dataclasses.field(default_factory=list)
+    detail: str = ""
+
+    def refuse(self) -> None:
+        """One line (ConfigError) unless the directory holds nothing finished of another run."""
+        if self.state == "unfinished":
+            raise ConfigError(f"run directory {self.run_dir} holds an unfinished run of these settings ({self.detail}); "
+                              "resume=true continues it, overwrite=true starts it again")
+        if self.state == "other":
+            raise ConfigError(f"run directory {self.run_dir} holds the results of another configuration ({self.detail}); "
+                              "choose another hydra.run.dir, or overwrite=true to replace them")
+
+
+def has_results(run_dir: Path) -> bool:
+    """Whether ``run_dir`` holds anything a finished trial or a run's summary left (or a mid-trial checkpoint)."""
+    return ((run_dir / "summary.json").exists() or any((run_dir / "trials").glob("trial_*.npz"))
+            or any((run_dir / "checkpoints").glob("*")))
+
+
+def existing_run(cfg: dict, run_dir: Path, game: Game) -> Held:
+    """What ``run_dir`` holds for ``cfg``: nothing finished, ``cfg``'s complete run (its summary and
+    records), an unfinished run of ``cfg``, or another configuration's results.  Settings that change no
+    result (:data:`deepcq.runs.rundir.RESULT_FREE`) may differ."""
+    import yaml
+
+    run_dir = Path(run_dir)
+    if not has_results(run_dir):
+        return Held(run_dir, "empty")
+    try:
+        old_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        old = rundir.result_settings(old_cfg)
+    except (OSError, yaml.YAMLError, AttributeError):
+        return Held(run_dir, "other", detail="its config.yaml is missing or damaged")
+    new = rundir.result_settings(cfg)
+    old, new = _with_added_keys(old, new), _with_added_keys(new, old)
+    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    if diff:
+        shown = ", ".join(f"{k}: {old.get(k)!r} there, {new.get(k)!r} here" for k in diff[:3])
+        return Held(run_dir, "other", detail=shown + (f" and {len(diff) - 3} more" if len(diff) > 3 else ""))
+    try:
+        rundir.check_game_stamp(run_dir, game, "reuse")
+    except ConfigError as exc:
+        return Held(run_dir, "other", detail=str(exc).split(": ", 1)[-1])
+    episodes = make_params(cfg).budget(get_method(cfg["method"]["name"]).family)
+    records = []
+    for i in range(cfg["trials"]):
+        try:
+            rec = load_records(run_dir, i)
+        except DamagedFile:
+            rec = None
+        if rec is None or len(rec["steps"]) != episodes:
+            break
+        records.append(rec)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        summary = None
+    if len(records) == cfg["trials"] and summary is not None and summary.get("complete"):
+        return Held(run_dir, "complete", summary=summary, records=records)
+    done = sum(1 for i in range(cfg["trials"]) if trial_path(run_dir, i).exists())
+    return Held(run_dir, "unfinished", detail=f"{done} of {cfg['trials']} trials finished")
+
+
 def _with_added_keys(flat: dict, other: dict) -> dict:
     """The dotted settings ``flat`` with each :data:`ADDED_KEYS` key it lacks: what a run made before
     the key ran, or (None) ``other``'s value."""
@@ -303,10 +375,17 @@ def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method,
     backend = get_backend(cfg["backend"]["name"])
     settings = backend.check(cfg)
     rundir.clear_partial_writes(run_dir)
-    if cfg.get("resume"):
+    if cfg.get("overwrite"):
+        rundir.clear_results(run_dir, logs=True)
+    elif cfg.get("resume"):
         _check_resumable(cfg, run_dir, game)
     else:
-        rundir.clear_results(run_dir)
+        held = existing_run(cfg, run_dir, game)
+        if held.state == "complete":
+            TrialLogger(cfg, run_dir).backfill(held.records, log)
+            return {**held.summary, "already_complete": True}
+        held.refuse()
+        rundir.clear_results(run_dir)  # what is left is no finished result: a run killed before its first trial
     dio.write_text(run_dir / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
     rundir.write_game_stamp(run_dir, game)
 
@@ -320,26 +399,40 @@ def _run_locked(cfg, run_dir: Path, cache_dir: Path, game: Game, method: Method,
     if beyond:
         log(f"keeping trials {beyond[0]}-{beyond[-1]} of an earlier run with more trials on disk; "
             f"this summary reports trials 0-{trials - 1}")
-    bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend.name} {game.name}", unit="ep",
-               disable=not cfg.get("progress", True), leave=False)
+    show = bool(cfg.get("progress", True))
+    log(phases.first_line(cfg, method, backend.name, game, params, run_dir, episodes, settings))
     t0 = time.perf_counter()
     interrupted = False
+    bar = None
+    logger = TrialLogger(cfg, run_dir)
     checkpoints = Checkpoints(run_dir, cfg.get("checkpoint_every", DEFAULT_CHECKPOINT_EVERY), log)  # mid-trial
+    if logger.active:
+        checkpoints.on_records = logger.log_progress  # the loggers see a running trial's episodes
     try:  # Ctrl-C anywhere from prelearning (and its compilation) on keeps what finished
-        starts = _starts(backend, game, params, settings, cfg["seed"], cache_dir) if method.prelearns and todo else None
+        if todo:
+            phases.compile_once(backend.name, method.family, show, log)
+        t0 = time.perf_counter()
+        starts = (_starts(backend, game, params, settings, cfg["seed"], cache_dir, show)
+                  if method.prelearns and todo else None)
+        bar = tqdm(total=len(todo) * episodes, desc=f"{method.name} {backend.name} {game.name}", unit="ep",
+                   disable=not show)
         seeds = {i: cfg["seed"] + i for i in todo}
-        logger = TrialLogger(cfg, run_dir)
         for i, result in backend.trials(game, method, params, settings, seeds, starts, bar.update, checkpoints):
             save_trial(run_dir, i, result, backend, cfg.get("save_tables", "all"))
             checkpoints.trial_done(i)
             finished[i] = load_records(run_dir, i)
             logger.log_trial(i, finished[i])
+        bar.n = bar.total  # every episode ran: the bar ends at 100 %
     except KeyboardInterrupt:
         interrupted = True
+        if bar is not None:
+            bar.close()
         log(f"interrupted: {len(finished)} of {trials} trials finished and kept ({checkpoints.reached()}); "
             "rerun with resume=true to continue")
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
+        logger.close()
     records = [finished[i] for i in sorted(finished)]
     if not records:
         raise SystemExit(130)

@@ -87,21 +87,21 @@ class MLPConfig:
 
     features: str = "onehot"  # onehot: local state index; coords: normalised row/col of agent and goal/target
     hidden: tuple = (64, 64)  # hidden layer widths of torchrl's MLP
-    activation: str = "relu"
+    activation: str = "relu"  # the hidden layers' activation
     zero_head: bool = True  # last layer starts at 0, so every Q-value starts at 0 (docs/behaviour.md 1)
     lr: float = 1e-3  # Adam, network weights (the augmented trunks; Q_k in prelearning)
     wu_lr: float = 1e-4  # Adam, Q_k under wU (its own step size: see docs/neural.md, "wU's step size")
     offset_lr: float = 0.005  # SparseAdam, per-pair offsets of the augmented network (see docs/neural.md: 0.05 made greedy choices jitter)
     aug_offset: str = "learned"  # learned: per-pair residual trained with the network; fixed: only set at opening
-    loss: str = "mse"
+    loss: str = "mse"  # the TD loss of the networks
     grad_clip: float = 10.0  # max gradient norm, 0 = none
     batch_size: int = 32  # transitions per network per training step (CQ family: each agent's network of each trial)
     train_every: int = 8  # joint steps between training steps
-    updates_per_train: int = 1
+    updates_per_train: int = 1  # gradient steps of each training step
     warmup: int = 128  # transitions in a buffer before it is trained on
-    buffer_size: int = 50_000
+    buffer_size: int = 50_000  # replay transitions kept per network
     replay_flush: int = 32  # transitions are staged and written to the buffer in blocks of this many
-    target_update: str = "hard"
+    target_update: str = "hard"  # the target networks: hard (copied every target_period steps) or soft (tau)
     target_period: int = 100  # training steps between hard target updates
     tau: float = 0.01  # soft target update rate
     prelearn_episodes: int | None = None  # neural prelearning episodes of Q_k; None = params.prelearn.episodes (thesis: 10,000)
@@ -115,7 +115,7 @@ class MLPConfig:
     offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
     batch_trials: int | None = None  # trials trained together in one process (every method); None = all trials of the run
-    device: str = "cpu"
+    device: str = "cpu"  # torch device of the networks
     num_threads: int = 0  # torch.set_num_threads when > 0
     deterministic: bool = True  # torch.use_deterministic_algorithms
     deep: DeepConfig = dataclasses.field(default_factory=DeepConfig)  # iql, vdn, qmix (backend.deep.*)

@@ -100,7 +100,8 @@ def main(argv: list[str]) -> list[dict]:
         prog="python -m deepcq.bench torchrl_env", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         epilog="writes: the two records on stdout and, with --json PATH, as JSON lines (the committed ones: "
-               "docs/bench_torchrl_env.jsonl). takes: about TAKES with the defaults")
+               "docs/bench_torchrl_env.jsonl). takes: about 15 seconds with the defaults (15 s measured on the busy 2-core build "
+               "machine, most of it importing torch and torchrl)")
     ap.add_argument("--game", default="isr", choices=GAMES)
     ap.add_argument("--batch-size", type=int, default=256, help="copies of the game in the native env")
     ap.add_argument("--steps", type=int, default=2000, help="timed joint steps of the native env")

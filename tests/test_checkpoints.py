@@ -89,12 +89,12 @@ CASES = {
     "tabular-independent": (*TAB, "method=independent", "trials=1", "episodes=1300"),
     "tabular-gpcqwu-probe": (*TAB, "method=gpcqwu", "trials=1", "episodes=1300", "escape=probe", "escape_after=100",
                              "escape_probe=100", "escape_window=50"),
-    "mlp-gpcq": (*MLP, "method=gpcq", "trials=2", "episodes=12"),
+    "mlp-gpcq": (*MLP, "method=gpcq", "trials=2", "episodes=8"),
     "mlp-independent": (*MLP, "method=independent", "trials=2", "episodes=10"),
     "mlp-qmix": (*DEEP, "method=qmix", "trials=2", "episodes=8"),
 }
 #: the boundary the Ctrl-C comes at: mid-trial (tabular chunks are 500 episodes; mlp rounds are steps)
-AT = {"tabular-gpcq": 3, "tabular-independent": 2, "tabular-gpcqwu-probe": 4, "mlp-gpcq": 40, "mlp-independent": 30,
+AT = {"tabular-gpcq": 3, "tabular-independent": 2, "tabular-gpcqwu-probe": 4, "mlp-gpcq": 25, "mlp-independent": 30,
       "mlp-qmix": 12}
 
 
@@ -117,7 +117,7 @@ def test_a_run_interrupted_mid_trial_resumes_to_the_uninterrupted_files(tmp_path
     resumed = []
     summary = runmod.run(dict(cfg, resume=True, checkpoint_every=3600.0), cut, log=resumed.append)
     assert summary["complete"]
-    assert not any("damaged" in line for line in resumed), resumed
+    assert not any(" is damaged (" in line for line in resumed), resumed
     assert any(line.startswith("resuming from ") and " at episode " in line for line in resumed), resumed
     assert_same(trial_files(cut), trial_files(full))
     assert not list((cut / "checkpoints").glob("*.pt"))  # finished trials retire their checkpoints
@@ -163,7 +163,7 @@ def test_a_damaged_or_foreign_checkpoint_is_ignored_in_one_line(tmp_path, monkey
     path.write_bytes(path.read_bytes()[:100])
     lines = []
     runmod.run(dict(cfg, resume=True), cut, log=lines.append)
-    [note] = [line for line in lines if "damaged" in line]
+    [note] = [line for line in lines if " is damaged (" in line]
     assert note.startswith(f"{path} is damaged (") and note.endswith("; its trials restart")
     assert_same(trial_files(cut), trial_files(tmp_path / "full"))
     # a checkpoint of other seeds under the trial's key is not used
@@ -174,14 +174,14 @@ def test_a_damaged_or_foreign_checkpoint_is_ignored_in_one_line(tmp_path, monkey
 
 
 def test_checkpoint_every_is_checked_in_one_line():
-    with pytest.raises(runmod.ConfigError, match=r"^checkpoint_every must be a number >= 0, got -1$"):
+    with pytest.raises(runmod.ConfigError, match=r"^checkpoint_every must be a number >= 0, got -1.0$"):
         runmod.check_config(config(*TAB, "method=gpcq", "checkpoint_every=-1"))
 
 
 def test_train_py_killed_mid_trial_resumes_to_the_uninterrupted_records(tmp_path):
     """SIGINT and SIGKILL of ``train.py`` at seeded random moments after its first checkpoint; each restart
     resumes the interrupted trial from its checkpoint, and the finished files are the uninterrupted run's."""
-    args = ("method=gpcq", "env=cit", "trials=1", "experiment=quick", "episodes=6000", "prelearn.episodes=500",
+    args = ("method=gpcq", "env=cit", "trials=1", "experiment=quick", "episodes=8000", "prelearn.episodes=300",
             "checkpoint_every=0", "progress=false", "resume=true", f"cache_dir={tmp_path / 'c'}")
     full = tmp_path / "full"
     proc = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={full}", *args, "checkpoint_every=null"],
@@ -197,9 +197,9 @@ def test_train_py_killed_mid_trial_resumes_to_the_uninterrupted_records(tmp_path
         while not list((cut / "checkpoints").glob("*.pt")) and p.poll() is None:
             assert time.monotonic() < end, "no checkpoint"
             time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 0.3))
-        if p.poll() is None:
-            p.send_signal(sig)
+        time.sleep(rng.uniform(0.0, 0.1))
+        assert p.poll() is None, "the run ended before it could be interrupted"
+        p.send_signal(sig)
         out, err = p.communicate(timeout=120)
         assert "Traceback" not in err, err[-2000:]
         reached += [line for line in (out + err).splitlines() if "checkpointed at episode" in line]

@@ -52,6 +52,9 @@ class Checkpoints:
         self._pending: dict[str, set[int]] = {}  # key -> trials whose finishing retires it
         self._reached: dict[int, tuple[int, int]] = {}  # trial -> (episodes done, of) at its last save
         self._records_at: dict[int, float] = {}
+        for tmp in self.dir.glob(".*"):  # a killed save's temporary file (the runner holds the lock)
+            if tmp.is_file():
+                tmp.unlink()
 
     def path(self, key: str) -> Path:
         return self.dir / f"{key}.pt"

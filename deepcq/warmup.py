@@ -42,7 +42,13 @@ HALVES = ("mlp-cq", "mlp-others,tabular")
 
 
 def warm(part: str) -> None:
-    """Run every method of ``part`` on a tiny protocol, in this process."""
+    """Run every method of ``part`` on a tiny protocol, in this process (whose runs then compile as they
+    go, not through :func:`deepcq.runs.phases.compile_once`)."""
+    import os
+
+    from deepcq.runs.phases import WARMING
+
+    os.environ[WARMING] = "1"
     from deepcq.runs import run as runmod
     from deepcq.studies.reproduce import cell_config
 

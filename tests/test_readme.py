@@ -5,8 +5,8 @@ committed pages) run under ``-m slow``."""
 
 from __future__ import annotations
 
+import hashlib
 import os
-import re
 import shlex
 import shutil
 import subprocess
@@ -18,14 +18,24 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 #: commands too long for the default suite (a minute or more on two cores): ``make test-slow``
-LONG = ("backend=mlp", "make reproduce", "make extensions", "make bench")
+LONG = ("backend=mlp", "outputs/demo/mlp", "make reproduce", "make extensions", "make bench")
 #: what a README ``make`` target runs here (``make test`` is what runs this file; the set-up is CI's)
 MAKE = {"make train": "train.py experiment=quick"}
 
 
 def blocks(kind: str) -> list[str]:
     """The README's code blocks of ``kind`` ("" for shell commands, "python")."""
-    return re.findall(rf"^```{kind}\n(.*?)^```", README.read_text(), flags=re.M | re.S)
+    out, current, lang = [], None, None
+    for line in README.read_text().splitlines():
+        if line.startswith("```") and current is None:
+            current, lang = [], line[3:].strip()
+        elif line.startswith("```"):
+            if lang == kind:
+                out.append("\n".join(current) + "\n")
+            current = None
+        elif current is not None:
+            current.append(line)
+    return out
 
 
 def commands() -> list[str]:
@@ -59,6 +69,10 @@ def clone(tmp_path_factory):
     for cache in (ROOT / "deepcq").rglob("__pycache__"):
         shutil.copytree(cache, d / cache.relative_to(ROOT), dirs_exist_ok=True,
                         ignore=shutil.ignore_patterns("*.pyc"))
+    # numba keeps a module's cache under <folder name>_<sha1 of the folder's absolute path>: the clone's path
+    for sub in (d / "deepcq").glob("**/__pycache__/deps-*/*_" + "[0-9a-f]" * 40):
+        folder = os.path.dirname(os.path.abspath(sub.parents[2] / "x.py"))
+        sub.rename(sub.with_name(f"{os.path.basename(folder)}_{hashlib.sha1(folder.encode()).hexdigest()}"))
     return d
 
 

@@ -43,23 +43,22 @@ def is_compiled(part: str) -> bool:
 def compile_once(backend: str, family: str, progress: bool, log=print) -> None:
     """On a fresh install, compile the run's loops first (:func:`deepcq.warmup.warm`), with a bar
     that shows the elapsed time against the usual compile time."""
-    global _COMPILING
     part = warm_part(backend, family)
-    if _COMPILING or family == "deep" or is_compiled(part):  # deep: torch's networks, no numba loop of note
+    if os.environ.get(WARMING) or family == "deep" or is_compiled(part):  # deep: torch's networks, no numba loop of note
         return
-    from deepcq import warmup
+    import subprocess
+    import sys
 
     _, estimate = COMPILED[part]
     log(f"compiling the {part} loops with numba: once per install, about {estimate} s")
-    _COMPILING = True
-    try:
-        with estimated_bar(f"compiling ({part}, once per install)", estimate, progress):
-            warmup.warm(part)
-    finally:
-        _COMPILING = False
+    with estimated_bar(f"compiling ({part}, once per install)", estimate, progress):
+        # in a process of its own: the warm-up composes configs (Hydra's global state) and its tiny runs
+        # must not compile again; a failure only means the run compiles as it goes
+        subprocess.run([sys.executable, "-m", "deepcq.warmup", part], env={**os.environ, WARMING: "1"},
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-_COMPILING = False  # the warm-up's own tiny runs do not compile again
+WARMING = "DEEPCQ_WARMING"  # set in the warm-up's process: its own tiny runs do not start another
 
 
 @contextlib.contextmanager

@@ -81,3 +81,29 @@ def test_welch_p_value_and_bootstrap_interval_of_the_ratio():
     slower = 12 + rng.normal(0, 1, (20, 100))
     p, (lo, hi) = compare.statistics(tab, slower)
     assert p < 1e-6 and 1.15 < lo < 1.2 < hi < 1.25
+
+
+def test_two_invocations_of_other_settings_never_share_a_cell_and_the_same_settings_resume(tmp_path):
+    """reproduce (tabular, quick) stands for every study: episodes=30 and episodes=40 get directories of their
+    own; trials=3 at episodes=30 resumes the first, its two trials kept byte for byte; no override: the plain name."""
+    from deepcq.studies import reproduce
+
+    base = ["methods=gpcq", "games=tunnel_to_goal", "jobs=1", f"out={tmp_path}", "prelearn.episodes=100",
+            "progress=false", f"cache_dir={tmp_path / 'cache'}"]
+    cells = {}
+    for episodes in (30, 40):
+        assert reproduce.main([*base, "trials=2", f"episodes={episodes}"]) == 0
+        extra = reproduce.parse_args([*base, f"episodes={episodes}"])["extra"]
+        cells[episodes] = reproduce.cell_dir(tmp_path, "gpcq", "tunnel_to_goal",
+                                             tag=reproduce.cell_tag("gpcq", "tunnel_to_goal", extra))
+    assert cells[30] != cells[40] and all(reproduce.is_tagged(d.name) for d in cells.values())
+    first = {p.name: p.read_bytes() for p in (cells[30] / "trials").glob("trial_*.npz")}
+    assert reproduce.main([*base, "trials=3", "episodes=30"]) == 0
+    after = {p.name: p.read_bytes() for p in (cells[30] / "trials").glob("trial_*.npz")}
+    assert sorted(after) == ["trial_000.npz", "trial_001.npz", "trial_002.npz"]
+    assert all(after[name] == data for name, data in first.items())
+    s = json.loads((cells[30] / "summary.json").read_text())
+    assert s["trials_done"] == 3 and s["episodes"] == 30
+    assert json.loads((cells[40] / "summary.json").read_text())["episodes"] == 40
+    assert reproduce.cell_tag("gpcq", "tunnel_to_goal", ["progress=false", "trials=7", "cache_dir=x"]) == ""
+    assert reproduce.cell_tag("gpcq", "pursuit1", [], cap=500) != ""  # another pursuit cap is another setting

@@ -382,7 +382,9 @@ def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp
     wins = next(line for line in page.splitlines() if line.startswith("| pursuit1 | vdn "))
     assert "[2] | gpcq " in wins and wins.split("|")[-2].strip() in ("deep", "tabular", "tie", "not settled")
     assert (tmp_path / "docs" / "figures" / "deep_pursuit1.png").stat().st_size > 0
-    saved = torch.load(tmp_path / "out" / "pursuit1" / "vdn-mlp-seed0" / "trials" / "trial_001.pt", weights_only=True)
+    run = study.deep_dir(study.parse_args(argv), "vdn", "pursuit1")  # its own directory: the overrides change results
+    assert run.parent == tmp_path / "out" / "pursuit1" and run.name.startswith("vdn-mlp-seed0-")
+    saved = torch.load(run / "trials" / "trial_001.pt", weights_only=True)
     assert len(saved["curve_steps"]) == len(saved["curve_frames"]) >= 5
     capsys.readouterr()
     assert study.main(argv) == 0 and "0 runs to do" in capsys.readouterr().out

@@ -21,6 +21,17 @@ COMPARE = ["methods=gpcq", "games=isr", "trials=2", "tabular_from=none", "backen
 TIMING = ("wall_s", "learn_wall_s", "agent_steps_per_s")
 
 
+def repro_cell(method: str, argv: list[str]) -> str:
+    """``<game>/<name>`` of reproduce's isr cell of ``method`` under these arguments (its own name at their
+    settings, :func:`deepcq.studies.reproduce.settings_tag`)."""
+    tag = reproduce.cell_tag(method, "isr", reproduce.parse_args(argv)["extra"])
+    return str(reproduce.cell_dir(Path(), method, "isr", tag=tag))
+
+
+def compare_run(backend: str) -> str:
+    return str(compare.home(Path(), "gpcq", "isr", backend, compare.parse_args(COMPARE)["extra"], 1000))
+
+
 def module(name: str, *argv: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", name, *argv], cwd=ROOT, capture_output=True, text=True, timeout=240)
 
@@ -48,7 +59,7 @@ def test_reproduce_submitit_local_equals_joblib(tmp_path):
                   "launcher=submitit_local", f"launcher.folder={tmp_path / 'jobs'}", "launcher.poll_s=0.1")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "to run on submitit_local" in proc.stdout
-    assert_same_runs(tmp_path / "joblib", tmp_path / "submitit", ["isr/cq-tabular-seed0", "isr/gpcq-tabular-seed0"])
+    assert_same_runs(tmp_path / "joblib", tmp_path / "submitit", [repro_cell("cq", REPRO), repro_cell("gpcq", REPRO)])
     assert len(list((tmp_path / "jobs").glob("*_0_result.pkl"))) == 2  # one job per cell
     log = json.loads((tmp_path / "submitit" / "reproduce.json").read_text())["runs"]
     assert [(r["cells_run"], r["launcher"]) for r in log] == [(2, "submitit_local")]
@@ -56,7 +67,7 @@ def test_reproduce_submitit_local_equals_joblib(tmp_path):
 
 
 def test_compare_submitit_local_equals_joblib(tmp_path):
-    runs = ["isr/gpcq-tabular-seed0", "isr/gpcq-mlp-seed0"]
+    runs = [compare_run("tabular"), compare_run("mlp")]
     assert compare.main([*COMPARE, "jobs=1", f"out={tmp_path / 'joblib'}", f"docs={tmp_path / 'dj'}",
                          f"cache_dir={tmp_path / 'cj'}"]) == 0
     proc = module("deepcq.compare", *COMPARE, f"out={tmp_path / 'submitit'}", f"docs={tmp_path / 'ds'}",
@@ -82,7 +93,7 @@ def test_failed_job_one_line_the_others_collected(tmp_path, capsys):
     assert "_log.err" in err[0] and "memory_limit" in err[0]
     stderr = Path(err[0].split("stderr ")[1].split(")")[0])
     assert stderr.exists() and "memory_limit" in stderr.read_text()
-    assert json.loads((tmp_path / "runs" / "isr" / "jsq-tabular-seed0" / "summary.json").read_text())["complete"]
+    assert json.loads((tmp_path / "runs" / repro_cell("jsq", argv) / "summary.json").read_text())["complete"]
     assert json.loads((tmp_path / "runs" / "reproduce.json").read_text())["runs"][0]["cells_run"] == 1
 
 

@@ -384,10 +384,9 @@ SUBCOMMANDS = {"scaling": "speed and memory on generated mazes (docs/scaling.md;
 EPILOG = ("subcommands (python -m deepcq.bench SUB --help): "
           + "; ".join(f"{k}: {v}" for k, v in SUBCOMMANDS.items())
           + ". writes: nothing but the table on stdout, unless --json PATH (JSON lines; the committed records are "
-            "docs/bench_*.jsonl, written only when --json names them). takes: about TAKES with the defaults "
-            "(tabular, the thesis's nine methods on isr, cmu and tunnel_to_goal, plain Python beside them; "
-            "measured on the 2-core build machine)")
-BENCH_TAKES = "1 to 4 minutes (measured: 37 s of CPU, 4 min 23 s of wall time at low priority on the busy 2-core build machine)"
+            "docs/bench_*.jsonl, written only when --json names them). takes: about 1 to 4 minutes with the "
+            "defaults (tabular, the thesis's nine methods on isr, cmu and tunnel_to_goal, plain Python beside them; "
+            "measured: 37 s of CPU, 4 min 23 s of wall time at low priority on the busy 2-core build machine)")
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -414,7 +413,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         return torchrl_bench.main(args[1:])
     ap = argparse.ArgumentParser(prog="python -m deepcq.bench", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                                 epilog=EPILOG.replace("TAKES", BENCH_TAKES))
+                                 epilog=EPILOG)
     ap.add_argument("--json", metavar="PATH", help="write the records as JSON lines")
     ap.add_argument("--methods", nargs="+", default=list(THESIS_METHODS), metavar="M",
                     help=f"default: the thesis's nine ({', '.join(THESIS_METHODS)})")

@@ -41,8 +41,8 @@ from deepcq.studies.claims import MIN_STEPS
 from deepcq.studies import compare
 from deepcq.studies.compare import run_dir, run_one
 from deepcq.studies.pages import Key, defaults, key_help, print_help, repo_page, wants_help
-from deepcq.studies.reproduce import (MAZES, PURSUIT_MAX_STEPS, TAG_RULE, THESIS_PURSUIT, is_done, launch,
-                                      parse_grid_args)
+from deepcq.studies.reproduce import (MAZES, PURSUIT_MAX_STEPS, TAG_RULE, THESIS_PURSUIT, is_done, is_tagged,
+                                      launch, parse_grid_args)
 
 GAMES = MAZES + THESIS_PURSUIT
 BINS = 20  # points of a learning curve: frames in equal bins up to the smallest trial's budget
@@ -86,6 +86,17 @@ def parse_args(argv: list[str]) -> dict:
     args["out"], args["tabular_from"] = Path(args["out"]), Path(args["tabular_from"])
     args["docs"] = Path(args["docs"])
     return args
+
+
+def tabular_cell(root: Path, method: str, game: str) -> Path:
+    """The tabular cell of (method, game) under ``root`` shown beside the deep runs: the one at reproduce's
+    default settings, else (a reproduction made with overrides) its cell of other settings, the first by
+    name; the plain name when there is neither."""
+    plain = run_dir(root, method, game, "tabular")
+    if (plain / "summary.json").exists():
+        return plain
+    others = sorted(d for d in (root / game).glob(f"{plain.name}-*") if is_tagged(d.name) and (d / "summary.json").exists())
+    return others[0] if others else plain
 
 
 def deep_dir(args: dict, method: str, game: str) -> Path:
@@ -172,7 +183,7 @@ def write_docs(args: dict) -> Path:
         deep = {m: _summary(deep_dir(args, m, game)) for m in DEEP}
         if not any(deep.values()) and game not in args["games"]:
             continue
-        tab = {m: _summary(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
+        tab = {m: _summary(tabular_cell(args["tabular_from"], m, game)) for m in CQ_FAMILY}
         tab = {m: s for m, s in tab.items() if s is not None}
         best = min(tab, key=lambda m: tab[m]["steps_mean"]) if tab else None
         cells = [_cell(deep[m]) for m in DEEP]
@@ -209,7 +220,7 @@ def wins_where(args: dict) -> list[str]:
     rows = []
     for game in GAMES:
         deep = {m: final_steps(deep_dir(args, m, game)) for m in DEEP}
-        tab = {m: final_steps(run_dir(args["tabular_from"], m, game, "tabular")) for m in CQ_FAMILY}
+        tab = {m: final_steps(tabular_cell(args["tabular_from"], m, game)) for m in CQ_FAMILY}
         deep, tab = ({m: a for m, a in d.items() if a.size} for d in (deep, tab))
         if not deep or not tab:
             continue

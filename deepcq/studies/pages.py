@@ -24,11 +24,6 @@ DOCS_RULE = ("pages go under outputs/<study>/docs/ of the working directory unle
              "docs=docs rewrites the committed pages (what the Makefile's targets pass)")
 
 
-def default_docs(study: str) -> Path:
-    """``outputs/<study>/docs`` of the working directory: where ``study`` writes its pages by default."""
-    return Path.cwd() / "outputs" / study / "docs"
-
-
 def repo_page(docs: Path, name: str) -> Path:
     """A hand-written page a study reads (e.g. ``results_notes.md``): the one beside its pages in
     ``docs`` when there is one, else the repository's committed one."""

@@ -92,6 +92,27 @@ def estimated_bar(desc: str, estimate_s: float, show: bool = True):
         bar.close()
 
 
+@contextlib.contextmanager
+def elapsed(desc: str, show: bool = True):
+    """A line that counts the seconds of a phase with no measure of its own progress (one compiled call:
+    the mlp backend's DQN prelearning); it goes when the phase ends."""
+    if not show:
+        yield
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=None, desc=desc, bar_format="{desc}: {elapsed}", leave=False)
+    stop = threading.Event()
+    thread = threading.Thread(target=lambda: [bar.refresh() for _ in iter(lambda: stop.wait(0.5), True)], daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        bar.close()
+
+
 def first_line(cfg: dict, method, backend: str, game, params, run_dir, episodes: int, settings=None) -> str:
     """``gpcq on tunnel_to_goal (2 agents), backend tabular: 3 trials x 1000 episodes (cap 10000 steps),
     prelearning 3000 episodes per agent -> DIR``, with a hint where the budget is the thesis's whole protocol."""

@@ -234,7 +234,9 @@ def _starts(backend: Backend, game: Game, params: Params, settings, seed: int, c
 
     def of_seed(s: int):
         pre = prelearning.cached_prelearn(game, params.prelearn, s, cache_dir, show)
-        return backend.prelearn(game, params, settings, s, cache_dir, pre)
+        with phases.elapsed(f"prelearning the {backend.name} networks of {game.name} (seed {s}; cached after)",
+                            show and backend.name != "tabular"):
+            return backend.prelearn(game, params, settings, s, cache_dir, pre)
 
     return Starts(of_seed=of_seed) if params.prelearn.per_trial else Starts(shared=of_seed(seed))
 

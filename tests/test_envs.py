@@ -116,8 +116,8 @@ def test_bad_input_errors():
         env.step({"agent_1": 0})
     with pytest.raises(ValueError, match="unknown agents"):
         env.step({"agent_1": 0, "agent_2": 0, "bob": 1})
-    with pytest.raises(ValueError, match="unknown render_mode 'human'"):
-        maze_v0.parallel_env("isr", render_mode="human")
+    with pytest.raises(ValueError, match=r"^unknown render_mode 'window'; allowed: None, 'human', 'ansi', 'rgb_array'$"):
+        maze_v0.parallel_env("isr", render_mode="window")
     with pytest.raises(ValueError, match="unknown pursuit pattern 12"):
         pursuit_v0.parallel_env(12)
     with pytest.raises(ValueError, match="unknown reward 'bonus'"):

@@ -77,7 +77,6 @@ def test_rollout_agrees_with_the_pettingzoo_env(name):
             for k in terms:
                 finished[names.index(k)] |= terms[k]
             assert nxt[A, "reward"].squeeze(-1).tolist() == [rewards.get(n, 0.0) for n in names]
-            assert nxt["reward"].item() == pytest.approx(sum(rewards.values()))
             assert nxt[A, "collisions"].tolist() == pz.collided.tolist()
             assert nxt[A, "state_index"].tolist() == pz.local_states().tolist()
             assert nxt[A, "terminated"].squeeze(-1).tolist() == finished.tolist()
@@ -147,7 +146,23 @@ def test_done_only_when_every_agent_is_done():
     assert torch.equal(nxt["done"], nxt["terminated"] | nxt["truncated"])
     assert torch.equal(nxt[A, "done"], nxt[A, "terminated"] | nxt[A, "truncated"])
     assert nxt["terminated"].any()
-    assert torch.equal(nxt["reward"].squeeze(-1), nxt[A, "reward"].squeeze(-1).sum(-1))
+
+
+def test_one_reward_key_each_agents_own_or_the_teams():
+    """TorchRL's ``reward_key`` needs one reward key: each agent's by default, the team's (the sum of the
+    agents' rewards, the same steps otherwise) with ``team_reward=True``; ``done_key`` and ``terminated_key``
+    are the flags at the reward's level."""
+    agents, team = make("isr", batch_size=4, max_steps=30, seed=0), make("isr", batch_size=4, max_steps=30, seed=0,
+                                                                          team_reward=True)
+    assert agents.reward_keys == [(A, "reward")] and agents.reward_key == (A, "reward")
+    assert (agents.done_key, agents.terminated_key) == ((A, "done"), (A, "terminated"))
+    assert team.reward_keys == ["reward"] and (team.reward_key, team.done_key, team.terminated_key) == (
+        "reward", "done", "terminated")
+    a, t = rollout(agents, 80), rollout(team, 80)
+    assert "reward" not in a["next"].keys() and "reward" not in t["next", A].keys()
+    assert torch.equal(a[A, "state_index"], t[A, "state_index"]) and torch.equal(a["next", "done"], t["next", "done"])
+    assert torch.equal(t["next", "reward"].squeeze(-1), a["next", A, "reward"].squeeze(-1).sum(-1))
+    assert t["next", "reward"].lt(-10).any()  # a collision and a move in one step: the sum of two rewards
 
 
 def test_truncation_at_max_steps_and_auto_reset():
@@ -252,7 +267,7 @@ def test_collector_and_qmixer_loss():
     from torchrl.modules import MLP, QMixer, QValueModule
     from torchrl.objectives import QMixerLoss
 
-    env = make("tunnel_to_goal3", batch_size=4, max_steps=20, seed=0)
+    env = make("tunnel_to_goal3", batch_size=4, max_steps=20, seed=0, team_reward=True)
     n, S = env.n_agents, env.n_states
     net = TensorDictModule(MLP(in_features=S, out_features=4, num_cells=[8]), in_keys=[(A, "observation")],
                            out_keys=[(A, "action_value")])
@@ -271,7 +286,8 @@ def test_collector_and_qmixer_loss():
                              in_keys=[(A, "chosen_action_value"), "state"], out_keys=["chosen_action_value"])
     loss = QMixerLoss(policy, mixer, delay_value=False, action_space="categorical")
     loss.set_keys(action_value=(A, "action_value"), local_value=(A, "chosen_action_value"),
-                  global_value="chosen_action_value", action=(A, "action"))
+                  global_value="chosen_action_value", action=(A, "action"), reward=env.reward_key,
+                  done=env.done_key, terminated=env.terminated_key)
     assert torch.isfinite(loss(data)["loss"])
 
 
@@ -292,6 +308,8 @@ def test_cuda_device_matches_cpu():
     (dict(game="isr", max_steps=0), "max_steps must be a positive integer, got 0"),
     (dict(game="isr", max_steps=-1), "max_steps must be a positive integer, got -1"),
     (dict(game="isr", max_steps=1.5), "max_steps must be a positive integer, got 1.5"),
+    (dict(game="isr", team_reward="yes"), "team_reward must be True or False, got 'yes'"),
+    (dict(game="isr", categorical_actions=None), "categorical_actions must be True or False, got None"),
 ])
 def test_bad_arguments_give_one_line(kwargs, message):
     with pytest.raises(ValueError) as err:
@@ -306,6 +324,43 @@ def test_bad_action_gives_one_line_and_steps_nothing():
     with pytest.raises(ValueError, match=r"^action of agent 0 in sub-environment 1 must be in 0..3 .*got 4$"):
         env.step(td)
     assert env.t.tolist() == [0, 0]
+
+
+ONE_HOT = torch.nn.functional.one_hot(torch.tensor([[2, 0], [1, 3]]), 4)
+
+
+@pytest.mark.parametrize("action, message", [
+    (torch.tensor([[1.7, 0.0], [1.0, 2.0]]), "actions must be integers 0..3 (0 left, 1 down, 2 right, 3 up) in an "
+                                            "integer tensor, got dtype torch.float32"),
+    (torch.tensor([[True, False], [False, True]]), "actions must be integers 0..3 (0 left, 1 down, 2 right, 3 up) in "
+                                                   "an integer tensor, got dtype torch.bool"),
+    (ONE_HOT, "actions must have shape [2, 2] (indices per sub-environment and agent), got [2, 2, 4] (one-hot "
+              "actions need make(..., categorical_actions=False))"),
+], ids=["float", "bool", "one-hot"])
+def test_float_bool_and_one_hot_actions_are_refused_in_one_line(action, message):
+    """A cast would take 1.7 as move 1 (the PettingZoo env refuses it too); one-hot rows need the one-hot spec."""
+    env = make("isr", batch_size=2, seed=0)
+    td = env.reset().set((A, "action"), action)
+    with pytest.raises(ValueError) as err:
+        env.step(td)
+    assert str(err.value) == message and env.t.tolist() == [0, 0]
+
+
+def test_one_hot_actions_step_as_their_indices():
+    """``categorical_actions=False``: a ``OneHot`` spec, one-hot actions of any dtype taken as their index;
+    a row that is not one-hot is refused for a playing agent."""
+    index, one_hot = make("isr", batch_size=2, seed=0), make("isr", batch_size=2, seed=0, categorical_actions=False)
+    assert one_hot.full_action_spec[A, "action"].shape == (2, 2, 4)
+    check_env_specs(one_hot, seed=0)
+    for action in (ONE_HOT, ONE_HOT.bool(), ONE_HOT.float()):
+        a = index.step(index.reset().set((A, "action"), ONE_HOT.argmax(-1)))["next"]
+        b = one_hot.step(one_hot.reset().set((A, "action"), action))["next"]
+        assert torch.equal(a[A, "state_index"], b[A, "state_index"]) and torch.equal(a[A, "reward"], b[A, "reward"])
+    bad = ONE_HOT.clone()
+    bad[1, 0] = torch.tensor([1, 1, 0, 0])
+    with pytest.raises(ValueError, match=r"^action of agent 0 in sub-environment 1 must be one-hot over the 4 moves "
+                                         r"\(left, down, right, up\), got \[1, 1, 0, 0\]$"):
+        one_hot.step(one_hot.reset().set((A, "action"), bad))
 
 
 def test_bench_records(tmp_path):

@@ -1,7 +1,8 @@
 """Games and their environments: layouts, the one dynamics, PettingZoo and Gymnasium views.
 
-Importing this package registers ``deepcq/Maze-v0`` and ``deepcq/Pursuit-v0`` with PettingZoo's
-registry (``pettingzoo.make("parallel", "deepcq/Maze-v0", layout="isr")``).
+Importing this package registers ``deepcq/Maze-v0`` and ``deepcq/Pursuit-v0`` in both of PettingZoo's
+registries (``pettingzoo.make("parallel", "deepcq/Maze-v0", layout="isr")``, ``pettingzoo.make("aec", ...)``);
+PettingZoo's registry has no plugin hook, so the import must come first.
 """
 
 from __future__ import annotations
@@ -19,7 +20,10 @@ __all__ = [
     "pursuit_game", "single_agent_env",
 ]
 
-_REGISTERED = {"deepcq/Maze-v0": "deepcq.envs.maze_v0:parallel_env", "deepcq/Pursuit-v0": "deepcq.envs.pursuit_v0:parallel_env"}
-for _id, _entry in _REGISTERED.items():
-    if _id not in pettingzoo.parallel_registry:
-        pettingzoo.register("parallel", _id, entry_point=_entry)
+#: PettingZoo ids and the modules that make them (``env`` for "aec", ``parallel_env`` for "parallel")
+REGISTERED = {"deepcq/Maze-v0": "deepcq.envs.maze_v0", "deepcq/Pursuit-v0": "deepcq.envs.pursuit_v0"}
+for _id, _module in REGISTERED.items():
+    for _kind, _registry, _entry in (("aec", pettingzoo.aec_registry, "env"),
+                                     ("parallel", pettingzoo.parallel_registry, "parallel_env")):
+        if _id not in _registry:
+            pettingzoo.register(_kind, _id, entry_point=f"{_module}:{_entry}")

@@ -74,6 +74,75 @@ LAYOUT_FILES = f"""\
 """
 
 
+#: docs/envs.md's SuperSuit recipe, run as written by tests/test_ecosystem.py: ``vec`` is the vector env
+SUPERSUIT_RECIPE = """\
+import supersuit as ss
+from pettingzoo.utils.wrappers import BlackDeathParallelV4
+
+from deepcq.envs import maze_v0
+
+env = maze_v0.parallel_env("isr", obs_type="one_hot", max_cycles=200)  # Box observations
+env = BlackDeathParallelV4(env)  # finished agents stay, with zero observation and reward, until all are done
+vec = ss.pettingzoo_env_to_vec_env_v1(env)  # one entry per agent
+vec = ss.concat_vec_envs_v1(vec, 8, num_cpus=0, base_class="gymnasium")  # 8 copies: 16 entries
+obs, infos = vec.reset(seed=0)  # obs: [16, 43] float32; vec.step(actions) takes 16 actions
+"""
+
+ECOSYSTEM = f"""\
+## PettingZoo, SuperSuit and TorchRL
+
+- The game modules are laid out as PettingZoo's own: `maze_v0.parallel_env(...)` (the `ParallelEnv`),
+  `maze_v0.env(...)` (AEC: `parallel_to_aec` under `OrderEnforcingWrapper`; the agents act in turn, one
+  joint step per cycle) and `maze_v0.raw_env(...)` (without the wrapper); the same for `pursuit_v0`.
+- `max_cycles=N` is PettingZoo's name for `max_steps=N` (joint steps before truncation); both given with
+  different values is refused in one line.
+- By name: importing `deepcq.envs` registers `deepcq/Maze-v0` and `deepcq/Pursuit-v0` in both of
+  PettingZoo's registries (`pettingzoo.make`, modelled on Gymnasium's; it has no plugin hook, so the
+  import comes first): `pettingzoo.make("aec", "deepcq/Maze-v0", layout="isr", max_cycles=200)`,
+  `pettingzoo.make("parallel", "deepcq/Pursuit-v0", pattern=4)`; the keywords are the modules'.
+- `render_mode`: `"human"` prints the `ansi` board to stdout after every reset and step (and on
+  `render()`, which returns None), `"ansi"` returns it as text, `"rgb_array"` as an image.
+- `obs_type`: `"index"` (default) gives each agent's local state as an integer (`Discrete(S)`);
+  `"one_hot"` as its one-hot vector (`Box(0, 1, (S,), float32)`), which black-death wrappers and
+  SuperSuit's vector envs need.
+- PettingZoo's `api_test`, `parallel_api_test`, `seed_test`, `parallel_seed_test`, `render_test` and
+  `max_cycles_test` pass on the twelve thesis games (`tests/test_ecosystem.py`).
+
+### Vectorising with SuperSuit
+
+Maze agents finish at different times and leave `env.agents`, which SuperSuit's
+`pettingzoo_env_to_vec_env_v1` refuses; a black-death wrapper keeps them, with zero observations
+(`Box` ones: `obs_type="one_hot"`) and rewards, until the episode is over. Pursuit agents never leave
+early, but the same recipe serves them:
+
+```python
+{SUPERSUIT_RECIPE}```
+
+Use PettingZoo's `BlackDeathParallelV4` (`pettingzoo.utils.wrappers`), not SuperSuit's `black_death_v3`:
+SuperSuit 3.11's takes an episode as over only when every agent is terminated *and* truncated, so it
+never reports the end and steps the finished env, which refuses (`step() called on a finished episode`).
+
+### TorchRL
+
+`deepcq.envs.torchrl_env.make(game, batch_size=B)` is a native batched TorchRL env (keys and speed in
+`docs/torchrl_env.md`). It has one reward key, each agent's `("agents", "reward")`, so the tutorials'
+spelling works; `make(..., team_reward=True)` makes the team's `"reward"` (the agents' rewards summed)
+the one key instead. `env.done_key` and `env.terminated_key` name the flags at the reward's level
+(`TransformedEnv`'s `done_key` is TorchRL's own, which refuses every env with `terminated` and
+`truncated` flags beside `done`, so read it from the base env):
+
+```python
+base = make("isr", batch_size=32)
+env = TransformedEnv(base, RewardSum(in_keys=[base.reward_key], out_keys=[("agents", "episode_reward")]))
+loss.set_keys(reward=env.reward_key, action=env.action_key, done=base.done_key, terminated=base.terminated_key)
+```
+
+Actions are integer indices `[B, n]`; float and bool actions are refused in one line (a cast would take
+1.7 as move 1), and `make(..., categorical_actions=False)` takes one-hot actions `[B, n, 4]` instead.
+`tests/test_ecosystem.py -k tutorial` trains a `DQNLoss` so on a collector's batches.
+"""
+
+
 def _section(env, title: str, extra: str = "") -> str:
     env.reset(seed=0)
     g = env.game
@@ -102,11 +171,13 @@ def build() -> str:
         "numbers from `deepcq.envs.solve`); do not edit by hand.",
         "",
         "Environments: `deepcq.envs.maze_v0.parallel_env(layout)` and `deepcq.envs.pursuit_v0.parallel_env(pattern)`",
-        "(PettingZoo `ParallelEnv`, also registered as `deepcq/Maze-v0` and `deepcq/Pursuit-v0`), and",
-        "`deepcq.envs.single_agent_env(env, k)` (Gymnasium) for agent `k` alone.",
+        "(PettingZoo `ParallelEnv`; `env()` for AEC; registered as `deepcq/Maze-v0` and `deepcq/Pursuit-v0`),",
+        "`deepcq.envs.single_agent_env(env, k)` (Gymnasium) for agent `k` alone, and",
+        "`deepcq.envs.torchrl_env.make(game, batch_size)` (TorchRL, batched).",
         "",
         RULES,
         LAYOUT_FILES,
+        ECOSYSTEM,
         "## Mazes",
         "",
     ]

@@ -3,7 +3,11 @@
 The environment holds no rules of its own: every step is one call of
 :func:`deepcq.envs.dynamics.joint_step` on the game's arrays, so it cannot drift from the solver
 or the learners.  It adds only the PettingZoo bookkeeping (agent names, finished agents leaving
-``self.agents``, truncation), seeding, and rendering.
+``self.agents``, truncation), seeding, rendering, and the observation's form (``obs_type``).
+
+PettingZoo's conventions around it: :func:`aec_env` is the AEC version (``env()`` of the game modules),
+``max_cycles`` is accepted for ``max_steps`` (:func:`episode_cap`), and ``obs_type="one_hot"`` gives the
+``Box`` observations that black-death wrappers and SuperSuit's vector envs need (docs/envs.md).
 """
 
 from __future__ import annotations
@@ -12,12 +16,17 @@ import functools
 
 import gymnasium
 import numpy as np
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from deepcq.envs.dynamics import joint_step
-from deepcq.envs.game import Game
+from deepcq.envs.game import DEFAULT_MAX_STEPS, Game
 
-RENDER_MODES = ("ansi", "rgb_array")
+#: ``human`` prints the ``ansi`` board to stdout after each reset and step (grid worlds have no window)
+RENDER_MODES = ("human", "ansi", "rgb_array")
+#: ``index``: the local state as an integer (``Discrete``); ``one_hot``: its one-hot vector (``Box``, float32)
+OBS_TYPES = ("index", "one_hot")
 #: Pixels per cell side in ``rgb_array`` renders.
 CELL_PX = 16
 _COLOURS = np.array(
@@ -40,6 +49,22 @@ def agent_names(n: int) -> list[str]:
     return [f"agent_{i + 1}" for i in range(n)]
 
 
+def episode_cap(max_steps: int | None, max_cycles: int | None) -> int:
+    """The episode cap from ``max_steps`` (the project's name) or ``max_cycles`` (PettingZoo's, same meaning:
+    joint steps before truncation); default :data:`~deepcq.envs.game.DEFAULT_MAX_STEPS`."""
+    if max_steps is not None and max_cycles is not None and max_steps != max_cycles:
+        raise ValueError(f"max_steps={max_steps!r} and max_cycles={max_cycles!r} differ; they are one setting "
+                         "(max_cycles is PettingZoo's name for it): give one")
+    cap = max_steps if max_steps is not None else max_cycles
+    return DEFAULT_MAX_STEPS if cap is None else cap
+
+
+def aec_env(par_env: "GridParallelEnv") -> AECEnv:
+    """The AEC version of a parallel env, as PettingZoo's own parallel-first games build theirs:
+    ``parallel_to_aec`` under ``OrderEnforcingWrapper``; the agents act in turn, one joint step per cycle."""
+    return OrderEnforcingWrapper(parallel_to_aec_wrapper(par_env))
+
+
 def action_index(agent: str, action) -> int:
     """``action`` as 0..3, refusing anything else: ``int()`` would take 1.7, "2" or True as moves."""
     value = action[()] if isinstance(action, np.ndarray) and action.ndim == 0 else action
@@ -53,7 +78,8 @@ def action_index(agent: str, action) -> int:
 class GridParallelEnv(ParallelEnv):
     """A game as a PettingZoo parallel environment.
 
-    Observations are the agents' local states (docs/behaviour.md 1), ``state()`` the joint state.
+    Observations are the agents' local states (docs/behaviour.md 1), as integers (``obs_type="index"``) or
+    one-hot float32 vectors (``"one_hot"``); ``state()`` is the joint state (the agents' local state indices).
     ``infos[agent]`` holds ``positions`` (``[n_agents, 2]`` array of every agent's ``(row, col)``,
     in ``possible_agents`` order; arrays rather than dicts so torchrl can stack them),
     ``collided`` (this agent took the collision penalty this step) and, for pursuit, ``target``.
@@ -61,20 +87,27 @@ class GridParallelEnv(ParallelEnv):
     when all are done, or is truncated for all remaining agents after ``game.max_steps`` steps.
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "name": "deepcq_grid_v0", "is_parallelizable": True}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 4, "name": "deepcq_grid_v0",
+                "is_parallelizable": True}
 
-    def __init__(self, game: Game, render_mode: str | None = None, notation: str = "cells"):
+    def __init__(self, game: Game, render_mode: str | None = None, notation: str = "cells", obs_type: str = "index"):
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(map(repr, RENDER_MODES))}")
         if notation not in ("cells", "thin"):
             raise ValueError(f"unknown notation {notation!r}; allowed: 'cells', 'thin'")
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"unknown obs_type {obs_type!r}; allowed: {', '.join(map(repr, OBS_TYPES))}")
         self.game = game
         self.render_mode = render_mode
         self.notation = notation
+        self.obs_type = obs_type
         self.metadata = dict(self.metadata, name=game.name)
         self.possible_agents = agent_names(game.n_agents)
         self.agents = []
-        self._obs_space = gymnasium.spaces.Discrete(game.n_states)
+        if obs_type == "index":
+            self._obs_space = gymnasium.spaces.Discrete(game.n_states)
+        else:
+            self._obs_space = gymnasium.spaces.Box(0.0, 1.0, (game.n_states,), dtype=np.float32)
         self._act_space = gymnasium.spaces.Discrete(4)
         self.state_space = gymnasium.spaces.MultiDiscrete(np.full(game.n_agents, game.n_states, dtype=np.int64))
         self._rng = None
@@ -105,6 +138,8 @@ class GridParallelEnv(ParallelEnv):
             for i, name in enumerate(self.possible_agents):
                 self.action_space(name).seed(None if seed is None else seed + i)
         self.start(self._rng)
+        if self.render_mode == "human":
+            self.render()
         return self._observations(self.agents), self._infos(self.agents)
 
     def start(self, rng: np.random.Generator) -> None:
@@ -142,6 +177,8 @@ class GridParallelEnv(ParallelEnv):
         truncations = {n: bool(truncated and not terminations[n]) for n in live}
         observations, infos = self._observations(live), self._infos(live)
         self.agents = [n for n in live if not (terminations[n] or truncations[n])]
+        if self.render_mode == "human":
+            self.render()
         return observations, rewards, terminations, truncations, infos
 
     # -- views ---------------------------------------------------------------------------------
@@ -160,6 +197,13 @@ class GridParallelEnv(ParallelEnv):
 
     def _observations(self, names):
         states = self.local_states()
+        if self.obs_type == "one_hot":
+            out = {}
+            for i, n in enumerate(self.possible_agents):
+                if n in names:
+                    out[n] = np.zeros(self.game.n_states, dtype=np.float32)
+                    out[n][states[i]] = 1.0
+            return out
         return {n: np.int64(states[i]) for i, n in enumerate(self.possible_agents) if n in names}
 
     def _infos(self, names):
@@ -171,8 +215,13 @@ class GridParallelEnv(ParallelEnv):
     # -- rendering -----------------------------------------------------------------------------
 
     def render(self):
+        """``ansi``: the board as text; ``rgb_array``: as an image; ``human``: the text printed, None returned."""
         if self.render_mode is None:
-            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='ansi' or 'rgb_array'")
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='human', 'ansi' or "
+                                  "'rgb_array'")
+            return None
+        if self.render_mode == "human":
+            print(self.render_text(), end="\n\n")
             return None
         return self.render_text() if self.render_mode == "ansi" else self.render_rgb()
 

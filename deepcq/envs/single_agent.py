@@ -31,6 +31,8 @@ class SingleAgentEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.inner.start(self.np_random)
+        if self.render_mode == "human":  # as the multi-agent env's reset does
+            self.inner.render()
         return np.int64(self.inner.local_states()[0]), self._info()
 
     def step(self, action):

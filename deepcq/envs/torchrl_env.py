@@ -9,6 +9,13 @@ layout (one group ``"agents"``), auto-reset of done sub-environments, and seedin
 
 A sub-environment whose episode ended (every agent done, or ``max_steps`` steps) stays ended, with
 rewards 0, until it is reset; TorchRL's ``rollout`` and collectors reset it on the next step.
+
+One reward key, so that TorchRL's ``env.reward_key`` (``RewardSum(in_keys=[env.reward_key])``,
+``loss.set_keys(reward=env.reward_key)``) works: each agent's own ``("agents", "reward")`` by default, or
+with ``team_reward=True`` the team's ``"reward"`` (the sum of the agents' rewards) instead.  ``env.done_key``
+and ``env.terminated_key`` name the done flags at the same level (TorchRL's own ``done_key`` refuses any
+env that has ``terminated`` and ``truncated`` besides ``done``).  Actions are integer indices
+``[B, n]``, or one-hot ``[B, n, 4]`` with ``categorical_actions=False``; anything else is refused in one line.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import numpy as np
 import torch
 from numba import njit
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, OneHot, Unbounded
 from torchrl.envs import EnvBase
 
 from deepcq import numba_cache
@@ -149,11 +156,15 @@ class GridTorchEnv(EnvBase):
     """
 
     def __init__(self, game: Game, batch_size: int, max_steps: int | None = None, device="cpu",
-                 seed: int | list[int] | None = None):
+                 seed: int | list[int] | None = None, team_reward: bool = False, categorical_actions: bool = True):
         B = _positive_int("batch_size", batch_size, "a positive integer (the number of game copies)")
         max_steps = game.max_steps if max_steps is None else _positive_int("max_steps", max_steps, "a positive integer")
+        for name, flag in (("team_reward", team_reward), ("categorical_actions", categorical_actions)):
+            if not isinstance(flag, bool):
+                raise ValueError(f"{name} must be True or False, got {flag!r}")
         super().__init__(device=device, batch_size=torch.Size([B]))
         self.game, self.max_steps = game, max_steps
+        self.team_reward, self.categorical_actions = team_reward, categorical_actions
         n, S = game.n_agents, game.n_states
         self.n_agents, self.n_states = n, S
         self._host = self.device.type == "cpu"
@@ -185,12 +196,16 @@ class GridTorchEnv(EnvBase):
             state_index=Categorical(S, (B, n), dtype=torch.int64, device=self.device),
             mask=Categorical(shape=(B, n), **flag), collisions=Categorical(shape=(B, n), **flag),
             shape=(B, n), device=self.device)}, shape=(B,), device=self.device)
-        self.action_spec = Composite({GROUP: Composite(
-            action=Categorical(N_ACTIONS, (B, n), dtype=torch.int64, device=self.device),
-            shape=(B, n), device=self.device)}, shape=(B,), device=self.device)
-        self.reward_spec = Composite({GROUP: Composite(reward=Unbounded((B, n, 1), device=self.device),
-                                                       shape=(B, n), device=self.device),
-                                      "reward": Unbounded((B, 1), device=self.device)}, shape=(B,), device=self.device)
+        action = (Categorical(N_ACTIONS, (B, n), dtype=torch.int64, device=self.device) if self.categorical_actions
+                  else OneHot(N_ACTIONS, (B, n, N_ACTIONS), dtype=torch.int64, device=self.device))
+        self.action_spec = Composite({GROUP: Composite(action=action, shape=(B, n), device=self.device)},
+                                     shape=(B,), device=self.device)
+        if self.team_reward:
+            rewards = {"reward": Unbounded((B, 1), device=self.device)}
+        else:
+            rewards = {GROUP: Composite(reward=Unbounded((B, n, 1), device=self.device), shape=(B, n),
+                                        device=self.device)}
+        self.reward_spec = Composite(rewards, shape=(B,), device=self.device)
         self.done_spec = Composite(
             {GROUP: Composite({k: Categorical(shape=(B, n, 1), **flag) for k in ("done", "terminated", "truncated")},
                               shape=(B, n), device=self.device),
@@ -228,11 +243,11 @@ class GridTorchEnv(EnvBase):
         agents = {"observation": t["observation"], "state_index": t["state_index"], "mask": t["mask"],
                   "collisions": t["collisions"], "done": t["a_done"], "terminated": t["a_term"],
                   "truncated": t["a_trunc"]}
-        if "reward" in t:
+        if "reward" in t and not self.team_reward:
             agents["reward"] = t["reward"]
         root = {GROUP: TensorDict._new_unsafe(agents, batch_size=torch.Size([B, n])),
                 "done": t["done"], "terminated": t["term"], "truncated": t["trunc"]}
-        if "team" in t:
+        if "team" in t and self.team_reward:
             root["reward"] = t["team"]
         td = TensorDict._new_unsafe(root, batch_size=self.batch_size)
         return td if self._host else td.to(self.device, non_blocking=True)
@@ -245,8 +260,40 @@ class GridTorchEnv(EnvBase):
             tensor = tensor.cpu()
         return tensor.to(dtype).numpy() if tensor.dtype != dtype else tensor.numpy()
 
+    @property
+    def done_key(self):
+        """The done flag beside :attr:`reward_key`: ``("agents", "done")``, or ``"done"`` with ``team_reward``."""
+        return "done" if self.team_reward else (GROUP, "done")
+
+    @property
+    def terminated_key(self):
+        """The terminated flag beside :attr:`reward_key` (value estimators bootstrap on it)."""
+        return "terminated" if self.team_reward else (GROUP, "terminated")
+
+    def _action_indices(self, action: torch.Tensor) -> np.ndarray:
+        """The actions as host ``int64`` indices ``[B, n]``; -1 where a one-hot row is not one-hot. Float
+        and bool actions are refused: a cast would take 1.7 as 1 and True as 1."""
+        B, n = self.pos.shape
+        want = (B, n) if self.categorical_actions else (B, n, N_ACTIONS)
+        if tuple(action.shape) != want:
+            hint = (" (one-hot actions need make(..., categorical_actions=False))"
+                    if self.categorical_actions and tuple(action.shape) == (B, n, N_ACTIONS) else "")
+            form = "indices" if self.categorical_actions else "one-hot"
+            raise ValueError(f"actions must have shape {list(want)} ({form} per sub-environment and agent), "
+                             f"got {list(action.shape)}{hint}")
+        if self.categorical_actions:
+            if action.dtype.is_floating_point or action.dtype.is_complex or action.dtype == torch.bool:
+                raise ValueError(f"actions must be integers 0..3 (0 left, 1 down, 2 right, 3 up) in an integer "
+                                 f"tensor, got dtype {action.dtype}")
+            return self._host_array(action, torch.int64)
+        if action.dtype.is_complex:
+            raise ValueError(f"one-hot actions must be 0/1 entries, got dtype {action.dtype}")
+        one_hot = ((action == 0) | (action == 1)).all(-1) & (action.sum(-1) == 1)
+        return self._host_array(torch.where(one_hot, action.to(torch.int64).argmax(-1), -1), torch.int64)
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        actions = self._host_array(tensordict.get((GROUP, "action")), torch.int64).reshape(self.pos.shape)
+        action = tensordict.get((GROUP, "action"))
+        actions = self._action_indices(action)
         partial = tensordict.get("_step", None)
         go = self._all if partial is None else self._host_array(partial, torch.bool).reshape(-1)
         out = self._outputs(stepping=True)
@@ -257,8 +304,11 @@ class GridTorchEnv(EnvBase):
                           out["done"], *self._scratch)
         if bad >= 0:
             b, i = divmod(bad, self.n_agents)
-            raise ValueError(f"action of agent {i} in sub-environment {b} must be in 0..3 "
-                             f"(0 left, 1 down, 2 right, 3 up), got {int(actions[b, i])}")
+            if self.categorical_actions:
+                raise ValueError(f"action of agent {i} in sub-environment {b} must be in 0..3 "
+                                 f"(0 left, 1 down, 2 right, 3 up), got {int(actions[b, i])}")
+            raise ValueError(f"action of agent {i} in sub-environment {b} must be one-hot over the 4 moves "
+                             f"(left, down, right, up), got {action[b, i].tolist()}")
         return self._tensordict(out)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -300,17 +350,20 @@ class GridTorchEnv(EnvBase):
 
 
 def make(game: str | Game, batch_size: int = 1, max_steps: int | None = None, device="cpu",
-         seed: int | None = None) -> GridTorchEnv:
+         seed: int | None = None, team_reward: bool = False, categorical_actions: bool = True) -> GridTorchEnv:
     """``batch_size`` copies of ``game`` (a name of :data:`GAMES` or a :class:`Game`) as a TorchRL env.
 
     ``max_steps`` truncates episodes (default: the game's, 10,000); ``seed`` seeds the random
-    placements of games with ``random_placement`` (``pursuit_large``; the others start deterministically).
+    placements of games with ``random_placement`` (``pursuit_large``; the others start deterministically);
+    ``team_reward``: the one reward key is the team's ``"reward"`` ``[B, 1]`` instead of each agent's;
+    ``categorical_actions=False``: actions are one-hot ``[B, n, 4]``.
     """
     if isinstance(game, str):
         game = game_by_name(game)
     elif not isinstance(game, Game):
         raise ValueError(f"game must be a name ({', '.join(GAMES)}) or a deepcq.envs.game.Game, got {game!r}")
-    return GridTorchEnv(game, batch_size, max_steps=max_steps, device=device, seed=seed)
+    return GridTorchEnv(game, batch_size, max_steps=max_steps, device=device, seed=seed, team_reward=team_reward,
+                        categorical_actions=categorical_actions)
 
 
 __all__ = ["GAMES", "GROUP", "GridTorchEnv", "game_by_name", "make"]

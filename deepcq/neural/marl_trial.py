@@ -154,6 +154,10 @@ def run_deep_batch(game: Game, method: Method, seeds: list[int], config: MLPConf
                     met = []
                     with slot.atomic():
                         batch = next(batches)
+                        # the team reward VDN and QMIX train on: the agents' rewards summed, in float64 as
+                        # the env sums them (the env's one reward key is each agent's own)
+                        team = batch.get(("next", A, "reward")).to(torch.float64).sum(-2).to(torch.float32)
+                        batch.set(("next", "reward"), team)
                         loop["frames"] += batch.numel() // S  # each trial's
                         frames = loop["frames"]
                         finished = [logs[s].add(batch[s * E:(s + 1) * E]) for s in range(S)]

@@ -178,11 +178,31 @@ def test_checkpoint_every_is_checked_in_one_line():
         runmod.check_config(config(*TAB, "method=gpcq", "checkpoint_every=-1"))
 
 
+KILLED = {  # a long tabular trial, a batch of two mlp trials, a batch of two qmix trials
+    "tabular-gpcq": ("method=gpcq", "env=cit", "trials=1", "episodes=8000", "prelearn.episodes=300"),
+    "mlp-gpcq": ("method=gpcq", "backend=mlp", "env=tunnel_to_goal", "trials=2", "episodes=150",
+                 "prelearn.episodes=200", "max_steps=200"),
+    "mlp-qmix": ("method=qmix", "backend=mlp", "env=tunnel_to_goal", "trials=2", "episodes=40", "max_steps=200",
+                 "backend.deep.frames=null", "backend.deep.envs=4"),
+}
+
+
 def test_train_py_killed_mid_trial_resumes_to_the_uninterrupted_records(tmp_path):
     """SIGINT and SIGKILL of ``train.py`` at seeded random moments after its first checkpoint; each restart
     resumes the interrupted trial from its checkpoint, and the finished files are the uninterrupted run's."""
-    args = ("method=gpcq", "env=cit", "trials=1", "experiment=quick", "episodes=8000", "prelearn.episodes=300",
-            "checkpoint_every=0", "progress=false", "resume=true", f"cache_dir={tmp_path / 'c'}")
+    killed_and_resumed(tmp_path, KILLED["tabular-gpcq"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["mlp-gpcq", "mlp-qmix"])
+def test_train_py_killed_mid_batch_resumes_to_the_uninterrupted_records(tmp_path, case):
+    """The same for the mlp backend's batched trials (the CQ family and the deep family)."""
+    killed_and_resumed(tmp_path, KILLED[case])
+
+
+def killed_and_resumed(tmp_path, case: tuple) -> None:
+    args = (*case, "experiment=quick", "checkpoint_every=0", "progress=false", "resume=true",
+            f"cache_dir={tmp_path / 'c'}")
     full = tmp_path / "full"
     proc = subprocess.run([sys.executable, "train.py", f"hydra.run.dir={full}", *args, "checkpoint_every=null"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)

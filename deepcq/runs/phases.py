@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import threading
 import time
 
@@ -73,23 +74,10 @@ def estimated_bar(desc: str, estimate_s: float, show: bool = True):
     total = max(1, int(estimate_s))
     bar = tqdm(total=total, desc=desc, unit="s", bar_format="{desc}: {percentage:3.0f}%|{bar}| {n}/{total} s "
                "[{elapsed}<{remaining}, estimated]")
-    stop = threading.Event()
-
-    def tick():
-        t0 = time.monotonic()
-        while not stop.wait(0.5):
-            bar.n = min(total - 1, int(time.monotonic() - t0))
-            bar.refresh()
-
-    thread = threading.Thread(target=tick, daemon=True)
-    thread.start()
-    try:
+    with _ticking(bar, lambda t: setattr(bar, "n", min(total - 1, int(t)))):
         yield
-    finally:
-        stop.set()
-        thread.join()
-        bar.n = total
-        bar.close()
+    bar.n = total
+    bar.close()
 
 
 @contextlib.contextmanager
@@ -102,15 +90,31 @@ def elapsed(desc: str, show: bool = True):
     from tqdm import tqdm
 
     bar = tqdm(total=None, desc=desc, bar_format="{desc}: {elapsed}", leave=False)
+    with _ticking(bar, lambda t: None):
+        yield
+    bar.close()
+
+
+@contextlib.contextmanager
+def _ticking(bar, tick):
+    """Redraw ``bar`` twice a second from a helper thread while the block runs (``tick(seconds)`` first)."""
     stop = threading.Event()
-    thread = threading.Thread(target=lambda: [bar.refresh() for _ in iter(lambda: stop.wait(0.5), True)], daemon=True)
+    t0 = time.monotonic()
+
+    def loop():
+        while not stop.wait(0.5):
+            tick(time.monotonic() - t0)
+            bar.refresh()
+
+    thread = threading.Thread(target=loop, daemon=True)
     thread.start()
     try:
         yield
     finally:
         stop.set()
         thread.join()
-        bar.close()
+        if sys.exc_info()[0] is not None:
+            bar.close()
 
 
 def first_line(cfg: dict, method, backend: str, game, params, run_dir, episodes: int, settings=None) -> str:

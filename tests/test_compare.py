@@ -107,3 +107,37 @@ def test_two_invocations_of_other_settings_never_share_a_cell_and_the_same_setti
     assert json.loads((cells[40] / "summary.json").read_text())["episodes"] == 40
     assert reproduce.cell_tag("gpcq", "tunnel_to_goal", ["progress=false", "trials=7", "cache_dir=x"]) == ""
     assert reproduce.cell_tag("gpcq", "pursuit1", [], cap=500) != ""  # another pursuit cap is another setting
+
+
+def test_the_page_shows_every_mlp_run_and_pairs_each_with_the_tabular_run_of_its_settings(tmp_path):
+    """Made-up run directories (the page reads only summary.json, config.yaml and trials/*.npz): two mlp runs
+    of gpcq, at the defaults and at backend.lr=0.0003 (its own directory), both beside the one tabular run;
+    one at episodes=200 has no tabular run of its settings and no row."""
+    import numpy as np
+    import yaml
+
+    from deepcq.studies.reproduce import cell_config
+
+    def made(backend: str, extra: list[str], steps: float) -> None:
+        cfg = cell_config("gpcq", "tunnel_to_goal", 2, [f"backend={backend}", *extra])
+        d = compare.home(tmp_path / "runs", "gpcq", "tunnel_to_goal", backend, extra, 1000)
+        (d / "trials").mkdir(parents=True)
+        (d / "config.yaml").write_text(yaml.safe_dump(cfg))
+        for i in range(2):
+            np.savez(d / "trials" / f"trial_{i:03d}.npz", steps=np.full(200, steps + i))
+        (d / "summary.json").write_text(json.dumps({
+            "complete": True, "steps_mean": steps + 0.5, "steps_std": 0.5, "trials_done": 2, "episodes": 200,
+            "truncated_share": 0.0, "agent_steps_per_s": 1000.0}))
+
+    made("tabular", [], 12.0)
+    made("mlp", [], 13.0)
+    made("mlp", ["backend.lr=0.0003"], 14.0)
+    made("mlp", ["episodes=200"], 15.0)
+    args = compare.parse_args([f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", "tabular_from=none"])
+    page = compare.write_docs(args).read_text()
+    rows = [line.split(" | ")[1:6] for line in page.splitlines() if line.startswith("| tunnel_to_goal |")]
+    tag = compare.home(tmp_path, "gpcq", "tunnel_to_goal", "mlp", ["backend.lr=0.0003"], 1000).name.rsplit("-", 1)[1]
+    assert rows == [["gpcq", "11.3 ± 0.616", "12.5 ± 0.5", "2 x 200", "13.5 ± 0.5"],
+                    [f"gpcq ({tag})", "11.3 ± 0.616", "12.5 ± 0.5", "2 x 200", "14.5 ± 0.5"]]
+    for name in ("compare_tunnel_to_goal_gpcq.png", f"compare_tunnel_to_goal_gpcq_{tag}.png"):
+        assert (tmp_path / "docs" / "figures" / name).stat().st_size > 1000

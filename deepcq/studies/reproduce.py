@@ -142,6 +142,10 @@ def cell_tag(method: str, game: str, extra: list[str], cap: int = PURSUIT_MAX_ST
     ``cap``, against the study's defaults (``base_extra``, the default cap)."""
     if list(extra) == list(base_extra) and (cap == PURSUIT_MAX_STEPS or not game.startswith("pursuit")):
         return ""
+    # the method group holds only its name, so the difference is every method's unless an override sets the
+    # method's keys: one method's configs stand for all (a compose is a quarter of a second)
+    if not any(o.lstrip("+~").startswith("method") for o in (*extra, *base_extra)):
+        method = "gpcq"
     cfg = json.loads(_cell_config(method, game, 1, tuple(extra), cap))
     base = json.loads(_cell_config(method, game, 1, tuple(base_extra), PURSUIT_MAX_STEPS))
     return settings_tag(cfg, base)

@@ -87,6 +87,11 @@ def test_human_render_prints_the_ansi_board_and_returns_none(capsys):
     assert env.render() is None
     out = capsys.readouterr().out
     assert out == 2 * (env.render_text() + "\n\n")
+    from deepcq.envs import single_agent_env
+
+    alone = single_agent_env(env, 1)  # the Gymnasium view keeps the render mode
+    alone.reset(seed=0)
+    assert capsys.readouterr().out == alone.inner.render_text() + "\n\n" and "2" not in alone.inner.render_text()
 
 
 @pytest.mark.parametrize("mod, game", [(maze_v0, "tunnel_to_goal3"), (pursuit_v0, None)], ids=["maze", "pursuit"])

@@ -35,7 +35,6 @@ from deepcq.params import AUTO_FIELDS, DEFAULT_CHECKPOINT_EVERY, ESCAPE_KEYS, Pa
 from deepcq.runs.checkpoint import Checkpoints
 from deepcq.results import DAMAGED, RECORD_FIELDS, TrialResult
 from deepcq.runs.schema import check as check_schema
-from deepcq.runs.schema import flatten
 
 #: Keys whose change does not change the results, so ``resume`` may differ in them.
 NON_RESULT_KEYS = ("resume", "overwrite", "verbose", "checkpoint_every", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv",
@@ -241,8 +240,11 @@ def _starts(backend: Backend, game: Game, params: Params, settings, seed: int, c
     return Starts(of_seed=of_seed) if params.prelearn.per_trial else Starts(shared=of_seed(seed))
 
 
-def _config_for_compare(cfg: dict) -> dict:
-    return {k: v for k, v in cfg.items() if k not in NON_RESULT_KEYS}
+def resume_settings(cfg: dict) -> dict:
+    """The dotted settings a resumed run must share with the run it continues: every result-affecting one
+    (:func:`deepcq.runs.rundir.result_settings`) but :data:`NON_RESULT_KEYS` (``trials``: a resume may
+    add or report fewer trials)."""
+    return {k: v for k, v in rundir.result_settings(cfg).items() if k.split(".")[0] not in NON_RESULT_KEYS}
 
 
 def run(cfg: dict, run_dir: str | Path, launch_dir: str | Path | None = None, log=print) -> dict:
@@ -264,8 +266,8 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
         return
-    old = flatten(_config_for_compare(yaml.safe_load(config_path.read_text())))
-    cfg = flatten(_config_for_compare(cfg))
+    old = resume_settings(yaml.safe_load(config_path.read_text()))
+    cfg = resume_settings(cfg)
     old, cfg = _with_added_keys(old, cfg), _with_added_keys(cfg, old)
     if old != cfg:
         diff = sorted(k for k in set(old) | set(cfg) if old.get(k) != cfg.get(k))

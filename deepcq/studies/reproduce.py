@@ -108,12 +108,11 @@ def is_tagged(name: str) -> bool:
 
 
 def result_view(cfg: dict) -> dict:
-    """The dotted settings of ``cfg`` a resumed run must share (all but ``run.NON_RESULT_KEYS`` and the
-    seed, which the directory's name holds), with the value of every ``run.ADDED_KEYS`` key it lacks."""
-    from deepcq.runs.run import ADDED_KEYS, NON_RESULT_KEYS
-    from deepcq.runs.schema import flatten
+    """The dotted settings of ``cfg`` a resumed run must share (``run.resume_settings`` but the seed,
+    which the directory's name holds), with the value of every ``run.ADDED_KEYS`` key it lacks."""
+    from deepcq.runs.run import ADDED_KEYS, resume_settings
 
-    flat = flatten({k: v for k, v in cfg.items() if k not in (*NON_RESULT_KEYS, "seed")})
+    flat = {k: v for k, v in resume_settings(cfg).items() if k != "seed"}
     for key, then in ADDED_KEYS.items():
         if then is not None and not any(k == key or k.startswith(key + ".") for k in flat):
             flat[key] = then

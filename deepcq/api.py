@@ -136,7 +136,7 @@ def compose(overrides: list[str]):
     from omegaconf import OmegaConf, open_dict, read_write
     from omegaconf.errors import OmegaConfBaseException
 
-    from deepcq.runs.cli import _one_line, _override_values
+    from deepcq.runs.cli import one_line_error, override_values
     from deepcq.runs.run import check_config
     from deepcq.runs.schema import check_types
 
@@ -147,14 +147,14 @@ def compose(overrides: list[str]):
         task = copy.deepcopy(full)
         with read_write(task), open_dict(task):
             del task["hydra"]
-        check_types(_override_values(task, overrides), task.backend.name)
+        check_types(override_values(task, overrides), task.backend.name)
         plain = OmegaConf.to_container(task, resolve=True)
         check_config(plain)
         str(full.hydra.run.dir)  # resolved now: a bad value fails here, in one line
     except ConfigError:
         raise
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
-        raise ConfigError(_one_line(exc, where, overrides)) from None
+        raise ConfigError(one_line_error(exc, where, overrides)) from None
     return full, plain
 
 
@@ -162,7 +162,7 @@ def _write_hydra_files(full, run_dir: Path) -> None:
     """What Hydra writes for a CLI run (``.hydra/config.yaml``, ``hydra.yaml``, ``overrides.yaml``)."""
     from omegaconf import OmegaConf, open_dict, read_write
 
-    from deepcq.runs import io as dio
+    from deepcq import io as dio
 
     full = copy.deepcopy(full)
     with read_write(full), open_dict(full):
@@ -188,13 +188,13 @@ def train(method: str | Mapping = "gpcq", env: str | Mapping = "tunnel_to_goal",
     ``run_dir``, else to the directory the CLI would use (the config's ``hydra.run.dir``, relative to
     the current directory).  Bad settings raise a one-line :class:`ConfigError` before anything is
     written; Ctrl-C keeps the finished trials (``resume=True`` continues) and raises KeyboardInterrupt."""
-    from deepcq.runs.cli import _check_run_dir
+    from deepcq.runs.cli import check_run_dir
     from deepcq.runs.run import run
 
     given = overrides(method=method, env=env, backend=backend, experiment=experiment, **settings)
     full, plain = compose(given)
     where = Path(run_dir if run_dir is not None else str(full.hydra.run.dir)).absolute()
-    _check_run_dir(where)
+    check_run_dir(where)
     from deepcq.runs import rundir
 
     rundir.make_dir(where, "run directory")

@@ -16,7 +16,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from deepcq.runs import io as dio
+from deepcq import io as dio
 from deepcq.envs.game import Game
 from deepcq.methods import THESIS_METHODS, Method
 from deepcq.neural.config import MLPConfig
@@ -56,7 +56,7 @@ class Backend:
     #: ``trials(game, method, params, settings, seeds, starts, progress, checkpoints)``: yields
     #: ``(trial, TrialResult)`` for every ``trial: seed`` of ``seeds`` as it finishes; ``starts`` (None for
     #: the baselines) gives each trial's start; ``progress(n)`` is called as episodes finish;
-    #: ``checkpoints`` (a :class:`deepcq.runs.checkpoint.Checkpoints`, or None: none kept) is where a trial
+    #: ``checkpoints`` (a :class:`deepcq.checkpoint.Checkpoints`, or None: none kept) is where a trial
     #: (or a batch trained together) saves its state mid-way and, when one is there, resumes from it with
     #: the records and tables of an uninterrupted run; it also hands live records to its ``on_records``
     trials: Callable[[Game, Method, Params, Any, dict[int, int], Starts | None, Callable | None, Any],
@@ -103,7 +103,7 @@ def _tabular_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned) 
 
 def _tabular_trials(game, method, params, settings: TabularSettings, seeds, starts, progress, checkpoints=None):
     """One trial at a time, each checkpointed under ``trial_NNN``."""
-    from deepcq.runs.checkpoint import NO_SLOT
+    from deepcq.checkpoint import NO_SLOT
     from deepcq.tabular import learner as tabular
 
     for i, seed in seeds.items():
@@ -152,7 +152,7 @@ def _mlp_trials(game, method, params, settings, seeds, starts, progress, checkpo
     with a checkpoint (of trials of ``seeds``) resumes first, as the batch it was; the other trials are
     batched anew."""
     from deepcq import neural
-    from deepcq.runs.checkpoint import NO_SLOT, batch_key
+    from deepcq.checkpoint import NO_SLOT, batch_key
 
     batches = []  # (the batch's trials, its slot)
     remaining = list(seeds)

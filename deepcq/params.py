@@ -152,7 +152,7 @@ class RunSettings:
     resume: bool = False  # continue a run in the same directory, keeping finished trials
     overwrite: bool = False  # redo a run whose directory holds a finished run (or another configuration's results)
     verbose: bool = False  # print the whole summary (summary.json) at the end, not one line
-    # seconds between mid-trial checkpoints (deepcq.runs.checkpoint): a resumed run continues an interrupted
+    # seconds between mid-trial checkpoints (deepcq.checkpoint): a resumed run continues an interrupted
     # trial from its last one, bit for bit; 0: at every chunk/round boundary (tests); null: none kept
     checkpoint_every: float | None = DEFAULT_CHECKPOINT_EVERY
     progress: bool = True  # progress bar

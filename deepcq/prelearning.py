@@ -16,9 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq.runs import io as dio
-from deepcq.runs import rundir
-from deepcq.envs.game import Game
+from deepcq import io as dio
+from deepcq.envs.game import Game, hash_game
 from deepcq.params import AUTO_FIELDS, Prelearn
 from deepcq.results import DAMAGED, Prelearned
 from deepcq.tabular.learner import prelearn
@@ -34,7 +33,7 @@ def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
     if pre.window == 20:
         del fields["window"]
     h = hashlib.sha256()
-    rundir.hash_game(h, game)
+    hash_game(h, game)
     h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,
                          fields, seed]).encode())
     return h.hexdigest()[:20]

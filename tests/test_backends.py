@@ -76,7 +76,8 @@ def test_no_two_parts_of_deepcq_import_each_other_and_no_private_name_crosses():
 
     assert [(u, v) for u in graph for v in graph[u] if reaches(v, u)] == []
     assert [(u, v, name) for u, targets in imports.items() for v, name in targets if name.startswith("_")] == []
-    assert "deepcq.neural" not in graph["deepcq.runs.run"] and "deepcq.runs.run" not in graph["deepcq.neural"]
+    assert "deepcq.runs" not in graph["deepcq.neural"] and "deepcq.runs" not in graph["deepcq.tabular"]
+    assert "deepcq.neural" not in (ROOT / "deepcq" / "runs" / "run.py").read_text()  # the runner: through the backends
 
 
 @pytest.mark.parametrize("method", ["jsq", "gpcq"])

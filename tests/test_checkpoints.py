@@ -16,7 +16,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from deepcq.runs import checkpoint as ckpt
+from deepcq import checkpoint as ckpt
 from deepcq.runs import run as runmod
 
 ROOT = Path(__file__).resolve().parents[1]

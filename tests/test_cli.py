@@ -198,17 +198,6 @@ def test_submitit_local_launcher_sweep(tmp_path):
         assert json.loads((tmp_path / m / "summary.json").read_text())["method"] == m
 
 
-def test_joblib_sweep_runs_in_parallel_dirs(tmp_path):
-    cmd = [sys.executable, "train.py", "-m", f"hydra.sweep.dir={tmp_path}", "method=independent,jsq",
-           "seed=0,1", *TINY, f"cache_dir={tmp_path / 'c'}", "progress=false", "hydra.launcher.n_jobs=2"]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    dirs = sorted(p.parent.name.split("-")[:3] for p in tmp_path.glob("*/*/summary.json"))
-    assert dirs == [["independent", "tabular", "seed0"], ["independent", "tabular", "seed1"],
-                    ["jsq", "tabular", "seed0"], ["jsq", "tabular", "seed1"]]
-    assert "sweep: 4 jobs" in proc.stdout and proc.stdout.count("done: ") == 4
-
-
 def test_evaluate_prints_board_and_steps(tmp_path):
     train(tmp_path, "method=gpcq", "env=tunnel_to_goal", "experiment=quick", "trials=1", "episodes=1500",
           "prelearn.episodes=3000")

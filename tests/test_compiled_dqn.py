@@ -14,7 +14,7 @@ from deepcq.neural import compiled_dqn as cd
 from deepcq.neural.nets import features, make_mlp
 from deepcq.neural.stacked import Stacked
 from deepcq.params import Params, Prelearn
-from deepcq.runs.run import maze_game, pursuit_game
+from deepcq.envs.game import maze_game, pursuit_game
 from deepcq.tabular.kernels import rand_int
 
 

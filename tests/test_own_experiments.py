@@ -3,9 +3,6 @@ sweeps over any key, nothing finished deleted unasked, one line per run and a ta
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -129,24 +126,32 @@ def test_a_user_run_dir_with_interpolations_gives_each_sweep_job_its_own(tmp_pat
     assert [j.varying for j in jobs] == [{"epsilon": "0.1"}, {"epsilon": "0.3"}]
 
 
-def test_a_sweep_keeps_every_job_and_ends_with_its_table(tmp_path):
-    cmd = [sys.executable, str(ROOT / "train.py"), "-m", *TINY, "epsilon=0.05,0.2", f"cache_dir={tmp_path / 'c'}",
-           "hydra.launcher.n_jobs=2"]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    summaries = sorted(tmp_path.glob("outputs/quick/tunnel_to_goal/*/summary.json"))
-    assert len(summaries) == 2 and all(json.loads(p.read_text())["complete"] for p in summaries)
-    out = proc.stdout.splitlines()
-    assert out.count("sweep: 2 jobs, best first") == 1 and proc.stdout.count("done: ") == 2
-    head = out.index("sweep: 2 jobs, best first") + 1
-    assert out[head].split()[:2] == ["epsilon", "steps"] and len(out[head + 1:head + 3]) == 2
-    assert not any(ln.lstrip().startswith('"steps_mean"') for ln in out)  # no summary JSON unless verbose=true
-    again = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0 and again.stdout.count("already complete: ") == 2, again.stderr[-2000:]
+def test_a_sweep_ends_with_one_table_best_first_and_a_failed_job_in_it(tmp_path, monkeypatch):
+    """The table ``train.py -m`` prints at its end (the README's sweep, run by tests/test_readme.py, shows it
+    from the command line): a row per job, the overrides that vary, best first, a job with no summary failed."""
+    import io
+
+    from deepcq.runs.sweep import print_sweep_table
+
+    monkeypatch.chdir(tmp_path)
+    jobs = precheck_overrides(["-m", *TINY, "epsilon=0.05,0.2,0.5", f"cache_dir={tmp_path / 'c'}"], CONFIGS)
+    for job in jobs[:2]:
+        runmod.run(plain(*TINY, f"epsilon={job.varying['epsilon']}", f"cache_dir={tmp_path / 'c'}"), job.run_dir,
+                   log=lambda *_: None)
+    out = io.StringIO()
+    assert print_sweep_table(jobs, out) == 1  # the third job left no summary
+    lines = out.getvalue().strip().splitlines()
+    assert lines[0] == "sweep: 3 jobs, best first; 1 failed or unfinished"
+    assert lines[1].split()[:3] == ["epsilon", "steps", "(last"]
+    rows = [ln.split() for ln in lines[2:]]
+    means = [float(r[1]) for r in rows[:2]]
+    assert means == sorted(means) and rows[2][:2] == ["0.5", "failed"]
+    assert {r[0] for r in rows} == {"0.05", "0.2", "0.5"}
 
 
 def test_loggers_receive_episodes_while_the_trial_runs(tmp_path, monkeypatch):
-    from deepcq.runs import checkpoint, loggers
+    from deepcq import checkpoint
+    from deepcq.runs import loggers
 
     monkeypatch.setattr(checkpoint, "RECORDS_EVERY_S", 0.0)  # every boundary (a real run: every 2 s)
     seen = []

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -98,6 +99,10 @@ def test_the_readme_commands_run_and_change_no_tracked_file(clone):
     for command in [c for c in commands() if not any(w in c for w in LONG)]:
         proc = run_in(clone, command)
         assert proc.returncode == 0, (command, proc.stderr[-3000:])
+        if "train.py -m " in command:  # the sweep: every job kept, one line each, one table at its end
+            jobs = int(re.search(r"epsilon=([\d.,]+)", command).group(1).count(",")) + 1
+            assert proc.stdout.count("done: ") == jobs and f"sweep: {jobs} jobs, best first" in proc.stdout
+            assert '"steps_mean"' not in proc.stdout  # no summary JSON unless verbose=true
     for code in blocks("python"):
         proc = subprocess.run([sys.executable, "-c", code], cwd=clone, capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, (code, proc.stderr[-3000:])

@@ -201,7 +201,7 @@ def test_8_ctrl_c_during_prelearning_is_one_clean_line(tmp_path, monkeypatch):
     with pytest.raises(SystemExit) as exit_info:
         runmod.run(cfg, tmp_path / "run", log=lines.append)
     assert exit_info.value.code == 130 and lines[0].startswith("gpcq on isr (2 agents), backend tabular: 2 trials")
-    assert lines[1:] == ["interrupted: 0 of 2 trials finished and kept; rerun with resume=true to continue"]
+    assert lines[1:] == ["interrupted: 0 of 2 trials finished and kept (no trial checkpointed); rerun with resume=true to continue"]
 
 
 def test_8_sigint_while_starting_or_prelearning_gives_no_traceback(tmp_path):

@@ -233,3 +233,9 @@ def thesis_game(name: str) -> Game | None:
     if name.startswith("pursuit") and name[7:].isdigit() and int(name[7:]) in THESIS_PURSUIT_IDS:
         return pursuit_game(THESIS_PURSUIT_IDS[int(name[7:])])
     return None
+
+
+def hash_game(h, game) -> None:
+    """Feed everything that defines a game's dynamics to the hash ``h``."""
+    for arr in (game.nbr, game.cell_rc, game.starts, game.goals, game.rewards):
+        h.update(np.ascontiguousarray(arr).tobytes())

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from deepcq.runs import io as dio
+from deepcq import io as dio
 from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.neural.config import MLPConfig
 from deepcq.params import Params
 from deepcq.prelearning import game_digest, warn_damaged_cache
 from deepcq.results import Prelearned, TrialResult
-from deepcq.runs.checkpoint import NO_SLOT, Slot
+from deepcq.checkpoint import NO_SLOT, Slot
 from deepcq.tabular.learner import prelearn
 
 __all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq",

@@ -77,7 +77,7 @@ def with_architecture(tables: dict, trial_file: str | Path) -> dict:
     runner writes it before any trial); ``tables`` unchanged when there is none."""
     import yaml
 
-    from deepcq.runs.run import make_game
+    from deepcq.envs.configured import make_game
 
     config = Path(trial_file).parents[1] / "config.yaml"
     if not config.is_file():

@@ -27,7 +27,7 @@ from deepcq.neural.config import MLPConfig
 from deepcq.neural.marl import A, build
 from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.results import RECORD_FIELDS, TrialResult
-from deepcq.runs.checkpoint import NO_SLOT, Slot
+from deepcq.checkpoint import NO_SLOT, Slot
 
 #: the batch entries the losses read (observations are rebuilt from ``state_index`` by the networks)
 REPLAY_KEYS = [(A, "state_index"), (A, "terminated"), (A, "action"), "terminated",

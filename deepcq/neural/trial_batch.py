@@ -23,7 +23,7 @@ from deepcq.neural.row_adam import RowAdam
 from deepcq.neural.stacked import Stacked
 from deepcq.neural.subnormals import flushing_subnormals
 from deepcq.results import RECORD_FIELDS, TrialResult
-from deepcq.runs.checkpoint import NO_SLOT, Slot
+from deepcq.checkpoint import NO_SLOT, Slot
 
 GO = 5  # status of a trial that is to run its next segment (after the loops' own statuses)
 DROP_SHARE = 4  # finished trials leave the batch once they are a quarter of it (copying the rest costs time)
@@ -136,7 +136,7 @@ class TrialBatch:
         (its ``wall_s``: the batch's wall time since the previous trial finished, so that the trials of
         a batch add up to its wall time).  ``slot``: checkpoints at the start of every round, the state
         of every trial of the batch with its records so far; resumed from ``slot.state`` when it has one
-        (:mod:`deepcq.runs.checkpoint`)."""
+        (:mod:`deepcq.checkpoint`)."""
         B, n = self.B, self.n
         if slot.state is None:
             out = (np.zeros((B, episodes), np.int64), np.zeros((B, episodes), np.bool_),

@@ -71,17 +71,17 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> list[Job] | N
         with initialize_config_dir(version_base="1.3", config_dir=config_dir):
             for variant in _variants(overrides):
                 cfg = compose(config_name="config", overrides=variant)
-                check_types(_override_values(cfg, variant), cfg.backend.name)
+                check_types(override_values(cfg, variant), cfg.backend.name)
                 check_config(OmegaConf.to_container(cfg, resolve=True))
             if not multirun:
                 full = compose(config_name="config", overrides=overrides + hydra_overrides, return_hydra_config=True)
                 run_dir = Path(full.hydra.run.dir)
-                _check_run_dir(run_dir)
+                check_run_dir(run_dir)
                 _check_held(_plain(full), run_dir)
                 return None
             jobs = _sweep_jobs(overrides, hydra_overrides)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
-        print(f"error: {_one_line(exc, config_dir, overrides)}", file=sys.stderr)
+        print(f"error: {one_line_error(exc, config_dir, overrides)}", file=sys.stderr)
         sys.exit(2)
     return jobs
 
@@ -115,7 +115,7 @@ def _sweep_jobs(overrides: list[str], hydra_overrides: list[str]) -> list[Job]:
             raise ValueError(f"jobs {' '.join(seen[key])} and {' '.join(job)} of this sweep would share the run "
                              f"directory {run_dir}; put ${{...}} of what differs in hydra.run.dir or hydra.sweep.subdir")
         seen[key] = job
-        _check_run_dir(run_dir)
+        check_run_dir(run_dir)
         _check_held(_plain(full), run_dir)
         jobs.append(Job(dict(o.split("=", 1) for o in job), run_dir))
     varying = {k for k in (jobs[0].varying if jobs else {}) if len({j.varying.get(k) for j in jobs}) > 1}
@@ -135,7 +135,7 @@ def _check_held(cfg: dict, run_dir: Path) -> None:
     runmod.existing_run(cfg, run_dir, game).refuse()
 
 
-def _override_values(cfg, overrides: list[str]) -> dict:
+def override_values(cfg, overrides: list[str]) -> dict:
     """The values the command line gives, as Hydra parsed them (``2``, ``true``, ``abc``) before the
     schema converted them, nested by key (group choices such as ``env=isr`` are not values)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -154,7 +154,7 @@ def _override_values(cfg, overrides: list[str]) -> dict:
     return out
 
 
-def _check_run_dir(run_dir: Path) -> None:
+def check_run_dir(run_dir: Path) -> None:
     """The run directory can be made and is not held by another run (before Hydra writes into it)."""
     from deepcq.runs import rundir
 
@@ -166,7 +166,7 @@ def _check_run_dir(run_dir: Path) -> None:
                                  "choose another hydra.run.dir")
 
 
-def _one_line(exc: Exception, config_dir: str, overrides: list[str]) -> str:
+def one_line_error(exc: Exception, config_dir: str, overrides: list[str]) -> str:
     from omegaconf.errors import ValidationError
 
     from deepcq.runs.schema import SCHEMA_SUFFIX, one_line

@@ -3,7 +3,7 @@
 
 One logger run per trial, named ``<run directory>/trial_NNN`` (W&B: grouped by the run directory),
 so a dashboard overlays trials as it overlays seeds. Episodes reach the logger while the trial runs,
-at the backends' checkpoint boundaries (seconds apart, :mod:`deepcq.runs.checkpoint`). Scalars, by episode:
+at the backends' checkpoint boundaries (seconds apart, :mod:`deepcq.checkpoint`). Scalars, by episode:
 ``episode/steps``, ``episode/finished``, ``episode/collisions``, ``episode/return_agent_K``,
 ``episode/augmented_agent_K``; by trial: ``trial/agent_steps_per_s``, ``trial/wall_s`` and
 ``trial/steps_mean_last100``; the resolved configuration as hyper-parameters of the trial's own run.

@@ -12,9 +12,9 @@ import re
 import shutil
 from pathlib import Path
 
-import numpy as np
 
-from deepcq.runs import io as dio
+from deepcq import io as dio
+from deepcq.envs.game import hash_game
 
 LOCK_NAME = ".lock"
 GAME_STAMP = "game.json"
@@ -149,12 +149,6 @@ def clear_partial_writes(run_dir: Path) -> None:
             for tmp in folder.glob(f".{name}*"):
                 if tmp.is_file():
                     tmp.unlink()
-
-
-def hash_game(h, game) -> None:
-    """Feed everything that defines a game's dynamics to the hash ``h``."""
-    for arr in (game.nbr, game.cell_rc, game.starts, game.goals, game.rewards):
-        h.update(np.ascontiguousarray(arr).tobytes())
 
 
 def game_fingerprint(game) -> str:

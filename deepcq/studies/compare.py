@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from deepcq.viewers import figures
-from deepcq.runs import io as dio
+from deepcq import io as dio
 from deepcq.studies.claims import MIN_STEPS, thesis_tables
 from deepcq.runs.rundir import run_name
 from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from deepcq.viewers import figures
-from deepcq.runs import io as dio
+from deepcq import io as dio
 from deepcq.methods import CQ_FAMILY, DEEP
 from deepcq.studies.claims import MIN_STEPS
 from deepcq.studies import compare

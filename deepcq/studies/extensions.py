@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deepcq.runs import io as dio
+from deepcq import io as dio
 from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help
 from deepcq.studies.reproduce import PURSUIT_MAX_STEPS, TAG_RULE, split_key_values, tagged
 from deepcq.runs.rundir import run_name

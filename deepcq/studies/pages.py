@@ -10,11 +10,9 @@ reads its defaults from and its ``--help`` prints, so the two cannot disagree.
 from __future__ import annotations
 
 import dataclasses
-import os
-import shutil
-import subprocess
 import sys
 from pathlib import Path
+
 
 #: the repository this package lies in (when it runs from a checkout)
 REPO = Path(__file__).resolve().parents[2]
@@ -70,26 +68,3 @@ def key_help(usage: str, summary: str, keys: dict[str, Key], writes: str, takes:
 def print_help(text: str) -> int:
     sys.stdout.write(text)
     return 0
-
-
-def tracked(path: Path) -> bool:
-    """Whether ``path`` is a file that the git repository around it tracks (False outside one, or where
-    git is not installed)."""
-    path = Path(os.path.abspath(path))
-    top = next((p for p in path.parents if (p / ".git").exists()), None)
-    if top is None or shutil.which("git") is None:
-        return False
-    try:
-        proc = subprocess.run(["git", "-C", str(top), "ls-files", "--error-unmatch", "--",
-                               str(path.relative_to(top))], capture_output=True, timeout=30)
-    except (OSError, subprocess.SubprocessError):
-        return False
-    return proc.returncode == 0
-
-
-def refuse_tracked(path: Path, flag: str = "--overwrite") -> str | None:
-    """One line refusing to overwrite ``path`` when the repository tracks it (None when it may be written)."""
-    if tracked(path):
-        return (f"{path} is a file the repository tracks; write elsewhere (e.g. outputs/{Path(path).name}) "
-                f"or pass {flag} to replace it")
-    return None

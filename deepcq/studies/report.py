@@ -256,7 +256,7 @@ def write(out: Path, docs: Path) -> Path:
     if notes.exists():
         lines += [notes.read_text().strip(), ""]
     page = docs / "results.md"
-    from deepcq.runs import io as dio
+    from deepcq import io as dio
 
     dio.write_text(page, "\n".join(lines) + "\n")
     return page

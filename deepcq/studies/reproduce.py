@@ -45,7 +45,7 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
-from deepcq.runs import io as dio
+from deepcq import io as dio
 from deepcq.methods import BASELINES, CQ_FAMILY
 from deepcq.runs.rundir import run_name
 from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help

@@ -29,7 +29,7 @@ import numpy as np
 from scipy import stats
 
 from deepcq.results import RECORD_FIELDS, TrialResult
-from deepcq.runs.checkpoint import NO_SLOT, Slot
+from deepcq.checkpoint import NO_SLOT, Slot
 
 ALPHA = 0.05
 
@@ -65,7 +65,7 @@ def shorter(after: np.ndarray, before: np.ndarray) -> bool:
 def train_with_probes(learner, episodes: int, chunk: int = 500, progress=None,
                       slot: Slot = NO_SLOT) -> tuple[TrialResult, ProbeLog]:
     """``learner.train(episodes)`` with the probes of :func:`probe_starts`; returns the records of all
-    ``episodes`` and the probes' log.  ``slot``: checkpoints between chunks (:mod:`deepcq.runs.checkpoint`),
+    ``episodes`` and the probes' log.  ``slot``: checkpoints between chunks (:mod:`deepcq.checkpoint`),
     which hold where the schedule is, the records so far and, during a probe, the state it may go
     back to; resumed from ``slot.state`` when it has one."""
     params = learner.params

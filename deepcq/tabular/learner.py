@@ -17,7 +17,7 @@ from deepcq.envs.game import Game
 from deepcq.methods import Method
 from deepcq.params import DEFAULT_MEMORY_LIMIT, Params, Prelearn
 from deepcq.results import RECORD_FIELDS, Prelearned, TrialResult
-from deepcq.runs.checkpoint import CHUNK_MAX_S, NO_SLOT, Slot
+from deepcq.checkpoint import CHUNK_MAX_S, NO_SLOT, Slot
 from deepcq.tabular import convergence, kernels, sparse
 
 
@@ -232,9 +232,9 @@ class CQLearner:
         the random draws or the records.  ``boundary(inner)``: called between chunks with this call's
         progress (``inner``, references; with the learner's :meth:`capture` it is a checkpoint), which
         ``resume`` continues from (the learner restored first); the chunk is halved while one takes
-        over :data:`~deepcq.runs.checkpoint.CHUNK_MAX_S` (chunks do not change a result).  ``hold()``:
-        the context each chunk runs in (:meth:`~deepcq.runs.checkpoint.Slot.atomic` holds Ctrl-C back)."""
-        game, method, params, st = self.game, self.method, self.params, self.state
+        over :data:`~deepcq.checkpoint.CHUNK_MAX_S` (chunks do not change a result).  ``hold()``:
+        the context each chunk runs in (:meth:`~deepcq.checkpoint.Slot.atomic` holds Ctrl-C back)."""
+        game, st = self.game, self.state
         trace = EpisodeTrace.empty(game.n_agents, game.max_steps if trace_episode >= 0 else 0)  # untraced: no rows
         if not self._seeded:
             kernels.seed_rng(self.seed)
@@ -293,7 +293,7 @@ class CQLearner:
 def run_cq(game: Game, method: Method, params: Params, pre: Prelearned, seed: int, episodes: int | None = None,
            chunk: int = 500, progress=None, slot: Slot = NO_SLOT) -> TrialResult:
     """The multi-agent phase of a CQ-family method (docs/behaviour.md 5); ``slot``: its checkpoints
-    (:mod:`deepcq.runs.checkpoint`; resumed from ``slot.state`` when it has one)."""
+    (:mod:`deepcq.checkpoint`; resumed from ``slot.state`` when it has one)."""
     episodes = params.budget("cq") if episodes is None else episodes
     learner = CQLearner(game, method, params, pre, seed)
     if params.escape == "probe":

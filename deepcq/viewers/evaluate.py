@@ -203,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--overwrite", action="store_true",
                     help="let --gif / --mp4 replace a file the repository tracks (e.g. the README's docs/figures/*.gif)")
     args = ap.parse_args(argv)
-    from deepcq.studies.pages import refuse_tracked
+    from deepcq.io import refuse_tracked
 
     for path in filter(None, (args.gif, args.mp4)):
         if not args.overwrite and (why := refuse_tracked(path)):

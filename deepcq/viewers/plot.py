@@ -281,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--by-seed", action="store_true", help="one curve per run, not per configuration")
     ap.add_argument("--overwrite", action="store_true", help="let --out replace a file the repository tracks")
     args = ap.parse_args(argv)
-    from deepcq.studies.pages import refuse_tracked
+    from deepcq.io import refuse_tracked
 
     try:
         if args.block < 1 or args.last < 1:

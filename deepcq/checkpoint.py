@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from deepcq.runs import io as dio
+from deepcq import io as dio
 
 FOLDER = "checkpoints"
 #: live records (:attr:`Checkpoints.on_records`) go out at most this often per trial (seconds)

@@ -6,6 +6,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -62,3 +64,26 @@ def torch_save(path: str | Path, obj) -> None:
 
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
+
+
+def tracked(path: Path) -> bool:
+    """Whether ``path`` is a file that the git repository around it tracks (False outside one, or where
+    git is not installed)."""
+    path = Path(os.path.abspath(path))
+    top = next((p for p in path.parents if (p / ".git").exists()), None)
+    if top is None or shutil.which("git") is None:
+        return False
+    try:
+        proc = subprocess.run(["git", "-C", str(top), "ls-files", "--error-unmatch", "--",
+                               str(path.relative_to(top))], capture_output=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return proc.returncode == 0
+
+
+def refuse_tracked(path: Path, flag: str = "--overwrite") -> str | None:
+    """One line refusing to overwrite ``path`` when the repository tracks it (None when it may be written)."""
+    if tracked(path):
+        return (f"{path} is a file the repository tracks; write elsewhere (e.g. outputs/{Path(path).name}) "
+                f"or pass {flag} to replace it")
+    return None

@@ -7,15 +7,27 @@ sweep ends with one table, a row per job.
 
 from __future__ import annotations
 
-import json
+import signal
 import sys
-from pathlib import Path
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
 
-from deepcq.runs.cli import keep_interrupts, precheck_overrides, sweep_argv
-from deepcq.runs.sweep import print_sweep_table, summary_line
+def _interrupted_early(signum, frame):
+    """Ctrl-C while Python imports the libraries: one line, no traceback (SystemExit is silent)."""
+    print("interrupted before the run started", file=sys.stderr)
+    sys.exit(130)
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGINT, _interrupted_early)
+
+import json  # noqa: E402 - after the handler: Ctrl-C during these imports is one line
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
+
+from deepcq.runs.cli import keep_interrupts, precheck_overrides, sweep_argv  # noqa: E402
+from deepcq.runs.sweep import print_sweep_table, summary_line  # noqa: E402
 
 CONFIG_DIR = "configs"  # next to this file (Hydra resolves config_path against it, the pre-check too)
 
@@ -56,6 +68,7 @@ if __name__ == "__main__":
         sys.exit(help_main(config_dir=Path(__file__).resolve().parent / CONFIG_DIR))
     keep_interrupts()
     try:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # from here on Ctrl-C is KeyboardInterrupt
         argv = sweep_argv(sys.argv[1:])
         jobs = precheck_overrides(argv, Path(__file__).resolve().parent / CONFIG_DIR)
         sys.argv[1:] = argv

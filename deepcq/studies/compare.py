@@ -358,10 +358,12 @@ def main(argv: list[str] | None = None) -> int:
                      [(m, g, b, args["trials"], str(args["out"]), args["extra"], args["pursuit_max_steps"])
                       for m, g, b in todo],
                      failed, lambda call: f"run {call[0]} {call[1]} {call[2]}")
+    from tqdm import tqdm
+
     done = 0
-    for method, game, backend, seconds in results:
+    for method, game, backend, seconds in tqdm(results, total=len(todo), desc="runs (ETA from the runs done)", unit="run"):
         done += 1
-        print(f"{method:8s} {game:16s} {backend:8s} {seconds:8.1f} s", flush=True)
+        tqdm.write(f"{method:8s} {game:16s} {backend:8s} {seconds:8.1f} s")
     if done:
         log_path = args["out"] / "compare.json"
         log = json.loads(log_path.read_text()) if log_path.exists() else {"runs": []}

@@ -271,11 +271,13 @@ def main(argv: list[str] | None = None) -> int:
     todo.sort(key=lambda c: c[1] not in ("cmu", "tunnel_to_goal3"))  # the longest first
     entry = _log(args, None, {"command": "python -m deepcq.deep_baselines " + " ".join(argv),
                               "started": time.strftime("%Y-%m-%d %H:%M"), "wall_s": 0.0, "finished": None}) if todo else None
-    for method, game, seconds in launch(args, None, _timed, [(m, g, args["trials"], str(args["out"]), args["extra"],
-                                                               args["pursuit_max_steps"], args["base_extra"])
-                                                              for m, g in todo],
-                                        failed, lambda call: f"run {call[0]} {call[1]}"):
-        print(f"{method:6s} {game:16s} {seconds:8.1f} s", flush=True)
+    from tqdm import tqdm
+
+    results = launch(args, None, _timed, [(m, g, args["trials"], str(args["out"]), args["extra"],
+                                           args["pursuit_max_steps"], args["base_extra"]) for m, g in todo],
+                     failed, lambda call: f"run {call[0]} {call[1]}")
+    for method, game, seconds in tqdm(results, total=len(todo), desc="runs (ETA from the runs done)", unit="run"):
+        tqdm.write(f"{method:6s} {game:16s} {seconds:8.1f} s")
         _log(args, entry, {"wall_s": time.perf_counter() - t0, "runs_done": entry["runs_done"] + 1})
     if todo:
         _log(args, entry, {"wall_s": time.perf_counter() - t0, "finished": time.strftime("%Y-%m-%d %H:%M")})

@@ -20,6 +20,7 @@ from deepcq import io as dio
 from deepcq.envs.game import Game, hash_game
 from deepcq.params import AUTO_FIELDS, Prelearn
 from deepcq.results import DAMAGED, Prelearned
+from deepcq.tabular import routes
 from deepcq.tabular.learner import prelearn
 
 
@@ -41,7 +42,16 @@ def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
 
 def cached_prelearn(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None, show: bool = False) -> Prelearned:
     """Prelearned tables, cached by every parameter that affects them (never reused across others);
-    ``show``: a progress bar while they are computed."""
+    ``show``: a progress bar while they are computed.  One warning line on stderr where an agent's
+    greedy route misses its goal (:mod:`deepcq.tabular.routes`; the tables are returned all the same)."""
+    result = _cached(game, pre, seed, cache_dir, show)
+    line = routes.warning(game, result.q, pre.episodes, pre.stop)
+    if line is not None:
+        print(line, file=sys.stderr)
+    return result
+
+
+def _cached(game: Game, pre: Prelearn, seed: int, cache_dir: Path | None, show: bool) -> Prelearned:
     if cache_dir is None:
         return _prelearn_shown(game, pre, seed, show)
     path = Path(cache_dir) / f"{game.name}-{game_digest(game, pre, seed)}.npz"

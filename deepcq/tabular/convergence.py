@@ -16,7 +16,11 @@ So one agent's prelearning has converged when, at a check,
     and stands for many placements, they are every visited offset, and the greedy route must reach
     the target from every placement that starts in one;
 (b) every one of those greedy state-actions has a full window of W rewards, so the ``ER_k`` the
-    detector compares against is a mean over as many rewards as the thesis's would be.
+    detector compares against is a mean over as many rewards as the thesis's would be;
+(c) the greedy route, followed with the game's own step, ends the episode within its cap
+    (:mod:`deepcq.tabular.routes`, the check run after every prelearning): from the start in a maze,
+    from every placement (or a fixed sample of them) in pursuit.  (a) implies it wherever the cap is
+    at least the maze's cells (the thesis's games), so there it changes no stopping episode.
 
 A check is a few array operations on the tables (pointer doubling on the greedy successor map), cheap
 next to ``check_every`` episodes.
@@ -27,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from deepcq.envs.game import Game
+from deepcq.tabular import routes
 
 
 def _follow(nxt: np.ndarray, steps: int) -> np.ndarray:
@@ -52,6 +57,7 @@ class Monitor:
         self.game, self.window, self.stable_checks = single, window, stable_checks
         self.previous: np.ndarray | None = None
         self.unchanged = 0  # consecutive checks at which the relevant greedy actions equalled the previous check's
+        self.route_cells, self.route_targets = routes.placements(single)  # (c)
         if single.kind == "maze":
             self.goal, self.start = int(single.goals[0]), int(single.starts[0])
         else:
@@ -62,7 +68,7 @@ class Monitor:
             self.pair_state = _states(single, self.cell, self.tgt)
 
     def check(self, q: np.ndarray, count: np.ndarray) -> bool:
-        """True when (a) and (b) of the module's rule hold; ``q`` is ``[n_states, 4]``, ``count`` the
+        """True when (a), (b) and (c) of the module's rule hold; ``q`` is ``[n_states, 4]``, ``count`` the
         rewards recorded per ``s * 4 + a`` (uncapped)."""
         policy = np.argmax(q, axis=1)  # the kernels' greedy: lowest index among the maxima
         states = self.relevant(policy, count.reshape(q.shape))
@@ -72,7 +78,9 @@ class Monitor:
         self.previous = policy
         if states is None or self.unchanged < self.stable_checks:
             return False
-        return bool(np.all(count.reshape(q.shape)[states, policy[states]] >= self.window))
+        if not np.all(count.reshape(q.shape)[states, policy[states]] >= self.window):
+            return False
+        return bool(np.all(routes.holds(self.game, q, self.route_cells, self.route_targets)))
 
     def relevant(self, policy: np.ndarray, count: np.ndarray) -> np.ndarray | None:
         """The states whose greedy actions the multi-agent phase relies on, or None if the policy fails

@@ -26,6 +26,12 @@ def layout_tag(spec) -> str:
         return stem
 
 
+def generated_prelearn_cap(size) -> int:
+    """``env=generated``'s prelearning cap: max(10,000, 2 x size^2) episodes per agent, about 4 per cell
+    (docs/scaling.md "Prelearning that reaches every goal")."""
+    return max(10_000, 2 * int(size) ** 2)
+
+
 def _job(root) -> tuple[dict, list[str]]:
     """The resolved run config (without ``hydra``) and the command line's overrides of the job ``root``."""
     from omegaconf import OmegaConf
@@ -64,6 +70,8 @@ def register() -> None:
         from deepcq.runs.rundir import run_name
 
         OmegaConf.register_new_resolver("run_name", run_name)
+    if not OmegaConf.has_resolver("generated_prelearn_cap"):
+        OmegaConf.register_new_resolver("generated_prelearn_cap", generated_prelearn_cap)
     if not OmegaConf.has_resolver("run_dir"):
         OmegaConf.register_new_resolver("run_dir", run_dir)
         OmegaConf.register_new_resolver("sweep_subdir", sweep_subdir)

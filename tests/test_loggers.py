@@ -52,6 +52,8 @@ def test_tensorboard_event_files_read_back(tmp_path):
         steps = [e.value for e in acc.Scalars("episode/steps")]
         assert steps == rec["steps"].tolist()
         assert [e.step for e in acc.Scalars("episode/augmented_agent_1")] == list(range(30))
+        assert "_hparams_/experiment" in acc.summary_metadata  # the hyper-parameters in the trial's own run
+        assert not [p for p in (d / "logs" / "tensorboard" / f"trial_{i:03d}").iterdir() if p.is_dir()]  # no sub-run
 
 
 def wandb_history(path: Path, key: str) -> list:

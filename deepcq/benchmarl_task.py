@@ -1,6 +1,6 @@
 """The project's games as a BenchMARL task, over the native TorchRL environment (docs/torchrl_env.md).
 
-BenchMARL 1.5 pins ``torchrl < 0.12``, so it lives in an environment of its own (the README's
+BenchMARL 1.5 pins ``torchrl < 0.12``, so it lives in an environment of its own (docs/deep_baselines_methods.md's
 "BenchMARL" recipe: ``make benchmarl``).  The task names are the twelve thesis games; the config takes
 ``max_steps`` (episode cap, default the game's) and ``game`` (any name :func:`deepcq.envs.torchrl_env.make`
 takes, e.g. ``generated``, overriding the task's).  Rewards are the game's per agent; a finished agent
@@ -34,7 +34,7 @@ def parser() -> argparse.ArgumentParser:
                     "frame budget, 1,000 frames per collection from 10 copies, no evaluation and CSV logs under --out",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         epilog="writes: BenchMARL's CSV logs and its experiment folder under --out. takes: about 2-4 minutes with "
-               "the defaults (12,000 frames on TunnelToGoal ran in 142-230 s on 2 shared cores, README). Needs "
+               "the defaults (12,000 frames on TunnelToGoal ran in 142-230 s on 2 shared cores, docs/performance.md). Needs "
                "BenchMARL, in its own environment (make benchmarl)")
     ap.add_argument("--algorithm", choices=ALGORITHMS, default="iql", help="BenchMARL's algorithm")
     ap.add_argument("--task", choices=TASKS, default="tunnel_to_goal", help="a thesis game")

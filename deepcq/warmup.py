@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m deepcq.warmup", description=__doc__.splitlines()[0],
         epilog="writes: numba's cache (__pycache__ folders of the package) only; the tiny runs go to a temporary "
                "folder. takes: about a minute from an empty cache (63 s measured on the 2-core build machine, "
-               "README), a few seconds when the cache is filled")
+               "docs/performance.md), a few seconds when the cache is filled")
     ap.add_argument("parts", nargs="?", help=f"comma list of {', '.join(PARTS)} (default: all, in two processes)")
     argv = ap.parse_args(sys.argv[1:] if argv is None else argv)
     parts = argv.parts.split(",") if argv.parts else None

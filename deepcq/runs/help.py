@@ -150,7 +150,7 @@ def help_text(config_dir: Path = CONFIGS) -> str:
                    "prints it). Takes about 20 seconds with the defaults (the tabular backend, gpcq on "
                    "tunnel_to_goal, experiment=thesis: 50 trials of 10,000 episodes after 10,000 prelearning "
                    "episodes; 18 s measured on the 2-core build machine, numba's cache filled); backend=mlp "
-                   "runs about 150-400 times fewer agent-steps per second (README, docs/neural.md).", 0)
+                   "runs about 150-400 times fewer agent-steps per second (docs/performance.md).", 0)
     lines += ["", "config groups (GROUP=OPTION; default in brackets):"]
     for group, options, default in groups(config_dir):
         lines += _wrap(f"{group}: {', '.join(options)} [{default}]", 2)

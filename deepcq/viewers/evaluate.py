@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mp4", type=Path, help="write the rollout as an MP4 (needs ffmpeg)")
     ap.add_argument("--fps", type=int, default=3, help="frames per second of --gif / --mp4")
     ap.add_argument("--overwrite", action="store_true",
-                    help="let --gif / --mp4 replace a file the repository tracks (e.g. the README's docs/figures/*.gif)")
+                    help="let --gif / --mp4 replace a file the repository tracks (e.g. the committed docs/figures/*.gif)")
     args = ap.parse_args(argv)
     from deepcq.io import refuse_tracked
 

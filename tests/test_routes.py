@@ -96,6 +96,13 @@ def test_auto_at_its_cap_warns_with_the_cap_to_raise(capsys):
     assert len(err) == 1 and "agent 2:" in err[0] and "prelearn.episodes=80" in err[0] and "stop=auto" not in err[0]
 
 
+def test_a_cap_below_the_shortest_path_asks_for_max_steps(capsys):
+    game = maze_game(parse_layout(CORRIDOR), max_steps=20)  # agent 2 is 29 moves from the goal
+    cached_prelearn(game, Prelearn(episodes=200), 0, None)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "agent 2:" in err[0] and "raise max_steps to at least 29" in err[0], err
+
+
 def test_auto_does_not_stop_while_the_route_fails():
     """(a) and (b) hold on GOOD from the third check on; (c) only where the cap admits the route."""
     count = np.full(36, W)

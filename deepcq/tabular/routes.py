@@ -115,5 +115,12 @@ def warning(game: Game, q: np.ndarray, episodes: int, stop: str) -> str | None:
     fix = f"raise prelearn.episodes (e.g. prelearn.episodes={4 * episodes})"
     if stop == "fixed":
         fix += " or set prelearn.stop=auto"
+    if game.kind == "maze":  # a cap below the shortest path: no prelearning can help
+        from deepcq.envs.solve import single_agent_steps
+
+        shortest = single_agent_steps(game)
+        longest = max(shortest[k] for k in failed)
+        if longest > game.max_steps:
+            fix = f"raise max_steps to at least {longest} (the shortest path)"
     return (f"warning: prelearning of {game.name} is not enough after {episodes} episodes ({who} "
             f"within {game.max_steps} steps); {fix}")

@@ -133,12 +133,10 @@ def compose(overrides: list[str]):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.errors import HydraException
-    from omegaconf import OmegaConf, open_dict, read_write
+    from omegaconf import open_dict, read_write
     from omegaconf.errors import OmegaConfBaseException
 
-    from deepcq.runs.cli import one_line_error, override_values
-    from deepcq.runs.run import check_config
-    from deepcq.runs.schema import check_types
+    from deepcq.runs.cli import check_composed, one_line_error
 
     where = str(config_dir())
     try:
@@ -147,9 +145,7 @@ def compose(overrides: list[str]):
         task = copy.deepcopy(full)
         with read_write(task), open_dict(task):
             del task["hydra"]
-        check_types(override_values(task, overrides), task.backend.name)
-        plain = OmegaConf.to_container(task, resolve=True)
-        check_config(plain)
+        plain = check_composed(task, overrides)
         str(full.hydra.run.dir)  # resolved now: a bad value fails here, in one line
     except ConfigError:
         raise

@@ -3,11 +3,9 @@ warning line, ``prelearn.stop=auto`` waiting for it, and ``env=generated``'s def
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from deepcq.envs.game import maze_game, pursuit_game, thesis_game
 from deepcq.envs.layout import parse_layout

@@ -56,11 +56,9 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> list[Job] | N
     (no two may share one); None for a single run."""
     from hydra import compose, initialize_config_dir
     from hydra.errors import HydraException
-    from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
-    from deepcq.runs.run import check_config
-    from deepcq.runs.schema import check_types
+    from deepcq.runs.resolvers import run_config
 
     config_dir = str(Path(config_dir).resolve())
     multirun = any(a in ("-m", "--multirun") for a in argv)
@@ -70,14 +68,12 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> list[Job] | N
     try:
         with initialize_config_dir(version_base="1.3", config_dir=config_dir):
             for variant in _variants(overrides):
-                cfg = compose(config_name="config", overrides=variant)
-                check_types(override_values(cfg, variant), cfg.backend.name)
-                check_config(OmegaConf.to_container(cfg, resolve=True))
+                check_composed(compose(config_name="config", overrides=variant), variant)
             if not multirun:
                 full = compose(config_name="config", overrides=overrides + hydra_overrides, return_hydra_config=True)
                 run_dir = Path(full.hydra.run.dir)
                 check_run_dir(run_dir)
-                _check_held(_plain(full), run_dir)
+                _check_held(run_config(full), run_dir)
                 return None
             jobs = _sweep_jobs(overrides, hydra_overrides)
     except (HydraException, OmegaConfBaseException, ValueError) as exc:
@@ -86,12 +82,19 @@ def precheck_overrides(argv: list[str], config_dir: str | Path) -> list[Job] | N
     return jobs
 
 
-def _plain(full) -> dict:
-    """The resolved run config of a config composed with its ``hydra`` node (the node left out)."""
+def check_composed(cfg, overrides: list[str]) -> dict:
+    """Check a run config composed from ``overrides`` (without its ``hydra`` node) as a run would: the
+    values the command line gave against the schema's types, then everything a run builds; returns the
+    resolved config.  One-line errors (ValueError, ConfigError)."""
     from omegaconf import OmegaConf
 
-    return {k: OmegaConf.to_container(full[k], resolve=True) if OmegaConf.is_config(full[k]) else full[k]
-            for k in full if k != "hydra"}
+    from deepcq.runs.run import check_config
+    from deepcq.runs.schema import check_types
+
+    check_types(override_values(cfg, overrides), cfg.backend.name)
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    check_config(plain)
+    return plain
 
 
 def _sweep_jobs(overrides: list[str], hydra_overrides: list[str]) -> list[Job]:
@@ -102,6 +105,8 @@ def _sweep_jobs(overrides: list[str], hydra_overrides: list[str]) -> list[Job]:
     from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from omegaconf import OmegaConf, open_dict
+
+    from deepcq.runs.resolvers import run_config
 
     [batch] = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(overrides), None)
     jobs, seen = [], {}
@@ -116,7 +121,7 @@ def _sweep_jobs(overrides: list[str], hydra_overrides: list[str]) -> list[Job]:
                              f"directory {run_dir}; put ${{...}} of what differs in hydra.run.dir or hydra.sweep.subdir")
         seen[key] = job
         check_run_dir(run_dir)
-        _check_held(_plain(full), run_dir)
+        _check_held(run_config(full), run_dir)
         jobs.append(Job(dict(o.split("=", 1) for o in job), run_dir))
     varying = {k for k in (jobs[0].varying if jobs else {}) if len({j.varying.get(k) for j in jobs}) > 1}
     for j in jobs:
@@ -127,11 +132,12 @@ def _sweep_jobs(overrides: list[str], hydra_overrides: list[str]) -> list[Job]:
 def _check_held(cfg: dict, run_dir: Path) -> None:
     """Before Hydra writes its ``.hydra`` folder into ``run_dir``: refuse (one line) a directory that holds
     another configuration's results or an unfinished run of this one, as the run itself would."""
+    from deepcq.envs.configured import make_game
     from deepcq.runs import run as runmod
 
     if cfg.get("overwrite") or cfg.get("resume") or not run_dir.is_dir():
         return
-    game, _, _ = runmod.check_config(cfg)
+    game = make_game(cfg["env"], cfg["max_steps"], cfg.get("rewards"))  # checked, and built once, above
     runmod.existing_run(cfg, run_dir, game).refuse()
 
 

@@ -42,13 +42,12 @@ def is_compiled(part: str) -> bool:
 
 
 def compile_once(backend: str, family: str, progress: bool, log=print) -> None:
-    """On a fresh install, compile the run's loops first (:func:`deepcq.warmup.warm`), with a bar
-    that shows the elapsed time against the usual compile time."""
+    """On a fresh install, compile the run's loops first (``python -m deepcq.warmup PART`` in a process
+    of its own), with a bar that shows the elapsed time against the usual compile time."""
     part = warm_part(backend, family)
     if os.environ.get(WARMING) or family == "deep" or is_compiled(part):  # deep: torch's networks, no numba loop of note
         return
     import subprocess
-    import sys
 
     _, estimate = COMPILED[part]
     log(f"compiling the {part} loops with numba: once per install, about {estimate} s")

@@ -32,14 +32,19 @@ def generated_prelearn_cap(size) -> int:
     return max(10_000, 2 * int(size) ** 2)
 
 
-def _job(root) -> tuple[dict, list[str]]:
-    """The resolved run config (without ``hydra``) and the command line's overrides of the job ``root``."""
+def run_config(root) -> dict:
+    """The resolved run config of a config composed with its ``hydra`` node (that node left out)."""
     from omegaconf import OmegaConf
 
-    cfg = {k: OmegaConf.to_container(root[k], resolve=True) if OmegaConf.is_config(root[k]) else root[k]
-           for k in root if k != "hydra"}
-    overrides = list(OmegaConf.select(root, "hydra.overrides.task", default=None) or [])
-    return cfg, overrides
+    return {k: OmegaConf.to_container(root[k], resolve=True) if OmegaConf.is_config(root[k]) else root[k]
+            for k in root if k != "hydra"}
+
+
+def _job(root) -> tuple[dict, list[str]]:
+    """The resolved run config and the command line's overrides of the job ``root``."""
+    from omegaconf import OmegaConf
+
+    return run_config(root), list(OmegaConf.select(root, "hydra.overrides.task", default=None) or [])
 
 
 def run_dir(parent, *, _root_) -> str:

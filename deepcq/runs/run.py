@@ -222,11 +222,8 @@ def _check_resumable(cfg: dict, run_dir: Path, game: Game) -> None:
     config_path = run_dir / "config.yaml"
     if not config_path.exists():
         return
-    old = resume_settings(yaml.safe_load(config_path.read_text()))
-    cfg = resume_settings(cfg)
-    old, cfg = _with_added_keys(old, cfg), _with_added_keys(cfg, old)
-    if old != cfg:
-        diff = sorted(k for k in set(old) | set(cfg) if old.get(k) != cfg.get(k))
+    _, _, diff = _settings_diff(resume_settings(yaml.safe_load(config_path.read_text())), resume_settings(cfg))
+    if diff:
         raise ConfigError(f"cannot resume {run_dir}: it was made with different settings ({', '.join(diff)})")
     rundir.check_game_stamp(run_dir, game)
 
@@ -267,13 +264,10 @@ def existing_run(cfg: dict, run_dir: Path, game: Game) -> Held:
     if not has_results(run_dir):
         return Held(run_dir, "empty")
     try:
-        old_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-        old = rundir.result_settings(old_cfg)
+        old = rundir.result_settings(yaml.safe_load((run_dir / "config.yaml").read_text()))
     except (OSError, yaml.YAMLError, AttributeError):
         return Held(run_dir, "other", detail="its config.yaml is missing or damaged")
-    new = rundir.result_settings(cfg)
-    old, new = _with_added_keys(old, new), _with_added_keys(new, old)
-    diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    old, new, diff = _settings_diff(old, rundir.result_settings(cfg))
     if diff:
         shown = ", ".join(f"{k}: {old.get(k)!r} there, {new.get(k)!r} here" for k in diff[:3])
         return Held(run_dir, "other", detail=shown + (f" and {len(diff) - 3} more" if len(diff) > 3 else ""))
@@ -282,23 +276,22 @@ def existing_run(cfg: dict, run_dir: Path, game: Game) -> Held:
     except ConfigError as exc:
         return Held(run_dir, "other", detail=str(exc).split(": ", 1)[-1])
     episodes = make_params(cfg).budget(get_method(cfg["method"]["name"]).family)
-    records = []
-    for i in range(cfg["trials"]):
-        try:
-            rec = load_records(run_dir, i)
-        except DamagedFile:
-            rec = None
-        if rec is None or len(rec["steps"]) != episodes:
-            break
-        records.append(rec)
+    finished, todo = _finished_trials(dict(cfg, resume=True), run_dir, episodes, log=lambda *_: None)
     try:
         summary = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         summary = None
-    if len(records) == cfg["trials"] and summary is not None and summary.get("complete"):
-        return Held(run_dir, "complete", summary=summary, records=records)
+    if not todo and summary is not None and summary.get("complete"):
+        return Held(run_dir, "complete", summary=summary, records=[finished[i] for i in sorted(finished)])
     done = sum(1 for i in range(cfg["trials"]) if trial_path(run_dir, i).exists())
     return Held(run_dir, "unfinished", detail=f"{done} of {cfg['trials']} trials finished")
+
+
+def _settings_diff(old: dict, new: dict) -> tuple[dict, dict, list[str]]:
+    """Two runs' dotted settings, each completed with the :data:`ADDED_KEYS` it lacks, and the sorted keys
+    in which they differ."""
+    old, new = _with_added_keys(old, new), _with_added_keys(new, old)
+    return old, new, sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
 
 
 def _with_added_keys(flat: dict, other: dict) -> dict:

@@ -16,7 +16,7 @@ Maps.  Square, ``size`` 16..32 cells a side, fully determined by ``(kind, size, 
 * ``rooms``: the project's own room-and-corridor mazes (:mod:`deepcq.envs.generated`).
 
 Only the largest 4-connected component stays free (the rest become obstacles), so every free cell
-reaches every other.  Seeds ``0 .. HELD_OUT_START - 1`` are training maps, seeds from
+reaches every other.  :func:`map_from_grid` takes a map drawn by hand or one of POGEMA's map strings.  Seeds ``0 .. HELD_OUT_START - 1`` are training maps, seeds from
 ``HELD_OUT_START`` (1,000,000) on are held-out maps (:func:`map_seeds`, :func:`check_disjoint`).
 
 Episodes.  :func:`place` draws, from an episode seed, ``n_agents`` starts and goals on ``2 n``
@@ -175,6 +175,8 @@ class MapfMap:
 
     @property
     def name(self) -> str:
+        if self.kind == "grid":
+            return self.game.name
         extra = f"-d{self.density:g}" if self.kind == "random" else ""
         return f"mapf-{self.kind}{extra}-{self.size}x{self.size}-s{self.seed}"
 
@@ -184,7 +186,8 @@ class MapfMap:
 
     @property
     def split(self) -> str:
-        return split_of(self.seed)
+        """``"train"`` or ``"held_out"`` (a hand-made ``"grid"`` map: ``"grid"``)."""
+        return "grid" if self.kind == "grid" else split_of(self.seed)
 
     @functools.cached_property
     def distances(self) -> np.ndarray:
@@ -201,13 +204,13 @@ def _windows(m: MapfMap, radius: int) -> tuple[np.ndarray, np.ndarray]:
     cache = m.__dict__.setdefault("_window_cache", {})
     if radius in cache:
         return cache[radius]
-    s, r = m.size, radius
-    index = np.full((s + 2 * r, s + 2 * r), -1, dtype=np.int32)
-    index[r:r + s, r:r + s] = m.game.cell_index
-    obst = np.zeros((s + 2 * r, s + 2 * r), dtype=bool)  # POGEMA: a one-cell obstacle frame, empty beyond
-    obst[r - 1, r - 1:r + s + 1] = obst[r + s, r - 1:r + s + 1] = True
-    obst[r - 1:r + s + 1, r - 1] = obst[r - 1:r + s + 1, r + s] = True
-    obst[r:r + s, r:r + s] = ~m.free
+    (h, wd), r = m.free.shape, radius
+    index = np.full((h + 2 * r, wd + 2 * r), -1, dtype=np.int32)
+    index[r:r + h, r:r + wd] = m.game.cell_index
+    obst = np.zeros((h + 2 * r, wd + 2 * r), dtype=bool)  # POGEMA: a one-cell obstacle frame, empty beyond
+    obst[r - 1, r - 1:r + wd + 1] = obst[r + h, r - 1:r + wd + 1] = True
+    obst[r - 1:r + h + 1, r - 1] = obst[r - 1:r + h + 1, r + wd] = True
+    obst[r:r + h, r:r + wd] = ~m.free
     w = 2 * r + 1
     rows, cols = m.game.cell_rc[:, 0], m.game.cell_rc[:, 1]
     dr, dc = np.meshgrid(np.arange(w), np.arange(w), indexing="ij")
@@ -243,6 +246,28 @@ def _make_map(kind: str, size: int, seed: int, density: float) -> MapfMap:
     layout = Layout(name=name, free=free, blocked=blocked_by_cells(free), starts=(), goals=(), notation="cells")
     game = maze_game(layout, max_steps=DEFAULT_MAX_STEPS)
     return MapfMap(kind=kind, size=size, seed=seed, density=density, free=free, game=game)
+
+
+def map_from_grid(grid, name: str = "grid") -> MapfMap:
+    """A map drawn by hand or read from elsewhere (POGEMA's map strings: ``.`` free, ``#`` obstacle;
+    or a bool array, True free), kind ``"grid"``; its largest component is kept, as for every map."""
+    if isinstance(grid, str):
+        rows = [line.strip() for line in grid.strip().splitlines() if line.strip()]
+        bad = sorted({ch for row in rows for ch in row} - {".", "#"})
+        if bad or not rows or len({len(row) for row in rows}) != 1:
+            raise ValueError(f"mapf: a map string needs equal rows of '.' (free) and '#' (obstacle)"
+                             f"{f', got {bad[0]!r}' if bad else ', got rows of unequal length'}")
+        free = np.array([[ch == "." for ch in row] for row in rows], dtype=bool)
+    else:
+        free = np.asarray(grid)
+        if free.ndim != 2 or free.dtype != bool or free.size == 0:
+            raise ValueError(f"mapf: a map array must be 2-D bool (True free), got {free.dtype} {free.shape}")
+    free = _largest_component(free)
+    if free.sum() < 2:
+        raise ValueError(f"mapf: map {name!r} has {int(free.sum())} connected free cells; at least 2 are needed")
+    layout = Layout(name=name, free=free, blocked=blocked_by_cells(free), starts=(), goals=(), notation="cells")
+    return MapfMap(kind="grid", size=max(free.shape), seed=0, density=float(1.0 - free.mean()), free=free,
+                   game=maze_game(layout, max_steps=DEFAULT_MAX_STEPS))
 
 
 # ---------------------------------------------------------------- train / held-out split
@@ -307,7 +332,7 @@ def place(m: MapfMap, n_agents: int, episode_seed: int) -> Placement:
     if 2 * n > m.n_free:
         raise ValueError(f"mapf: n_agents={n} needs {2 * n} distinct free cells for starts and goals; "
                          f"map {m.name} has {m.n_free}; allowed: n_agents <= {m.n_free // 2}")
-    rng = np.random.default_rng([episode_seed, m.seed, m.size, KINDS.index(m.kind), n])
+    rng = np.random.default_rng([episode_seed, m.seed, *m.free.shape, (KINDS + ("grid",)).index(m.kind), n])
     cells = rng.choice(m.n_free, size=2 * n, replace=False).astype(np.int64)
     return Placement(starts=cells[:n].copy(), goals=cells[n:].copy(), episode_seed=episode_seed)
 

@@ -172,10 +172,12 @@ def wait_cells(game: Game) -> np.ndarray:
     return (game.nbr == np.arange(game.n_cells)[:, None]).any(axis=1)
 
 
-def plan(game: Game, max_steps: int | None = None, restarts: int = DEFAULT_RESTARTS, seed: int = 0) -> Plan:
+def plan(game: Game, max_steps: int | None = None, restarts: int = DEFAULT_RESTARTS, seed: int = 0,
+         order=None) -> Plan:
     """Prioritised planning of ``game`` within ``max_steps`` (default: the game's cap).
 
-    The first order is by decreasing single-agent distance.  After an order that leaves agents
+    The first order is ``order`` (a permutation of the agents), by default by decreasing
+    single-agent distance.  After an order that leaves agents
     away from their goals, the next one moves them to the front (an agent with no conflict-free
     path at all goes first of all), keeping the others' order; an order met before is shuffled
     instead (seeded by ``seed``).  At most ``1 + restarts`` orders; the best plan is kept (most
@@ -195,7 +197,11 @@ def plan(game: Game, max_steps: int | None = None, restarts: int = DEFAULT_RESTA
     alone = dists[np.arange(n), game.starts]
     wait_ok = wait_cells(game)
     rng = np.random.default_rng([seed, n, int(game.starts.sum()), int(game.goals.sum())])
-    order = np.argsort(-alone, kind="stable").astype(np.int64)
+    if order is None:
+        order = np.argsort(-alone, kind="stable")
+    elif sorted(np.asarray(order).tolist()) != list(range(n)):
+        raise ValueError(f"planner: order must be a permutation of 0..{n - 1}, got {order!r}")
+    order = np.asarray(order, dtype=np.int64).copy()
     seen = set()
     best = None
     tried = 0

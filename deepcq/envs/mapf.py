@@ -77,7 +77,7 @@ import functools
 import numpy as np
 
 from deepcq.envs.game import Game, maze_game, reward_vector
-from deepcq.envs.layout import MOVES, Layout, blocked_by_cells
+from deepcq.envs.layout import Layout, blocked_by_cells
 from deepcq.envs.solve import distances_from
 
 KINDS = ("maze", "random", "rooms")
@@ -90,8 +90,8 @@ DEFAULT_RADIUS = 5
 #: Map seeds below this are training maps, from it on held-out maps: the two sets never overlap.
 HELD_OUT_START = 1_000_000
 SPLITS = ("train", "held_out")
-#: Maps kept built (each holds its all-pairs distances and window indices; under 2 MB at 32 x 32).
-MAP_CACHE = 256
+#: Maps kept built (once observed, each holds its all-pairs distances and windows: about 1.4 MB at 32 x 32).
+MAP_CACHE = 128
 CHANNELS = ("obstacles", "agents", "goal", "cost_to_go")
 
 

@@ -5,8 +5,11 @@ Why not a package.  The PIBT/LaCAM packages on the index (``pymapf`` 0.9.0 insta
 classical MAPF: a "stay" action on every cell and agents that may leave their goal and come back.
 Under the project's move rules (docs/behaviour.md 2; :mod:`deepcq.envs.mapf` lists how they differ
 from POGEMA's) neither holds: an agent waits only by walking into an obstacle or the edge, and an
-agent that steps on its goal has finished and stays there, blocking others.  Their plans would not
-execute here, so the reference is written for these rules.
+agent that steps on its goal has finished and stays there, blocking others.  Their plans do not
+execute here (``pymapf``'s LaCAM and PIBT on a 16-agent held-out 20 x 20 maze episode: 11 steps off a
+goal already reached and one wait on an open cell), so the reference is written for these rules.
+Under them a random placement can be unsolvable (an agent whose only way out of a dead end crosses
+its own goal, behind another's goal), which no planner can mend: one of 128 episodes at 8 agents.
 
 The planner.  Agents are planned one after another in a priority order, each by a breadth-first
 search in space and time (cell, t) against a reservation table of everyone planned before it:

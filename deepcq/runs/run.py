@@ -31,6 +31,7 @@ from deepcq.runs.loggers import TrialLogger, check_logger
 from deepcq.envs.configured import make_game
 from deepcq.envs.game import Game
 from deepcq.methods import Method, get_method
+from deepcq.tabular.settle import check_settles
 from deepcq.params import AUTO_FIELDS, DEFAULT_CHECKPOINT_EVERY, ESCAPE_KEYS, Params, Prelearn, RunSettings
 from deepcq.checkpoint import Checkpoints
 from deepcq.results import DAMAGED, RECORD_FIELDS, TrialResult
@@ -45,7 +46,7 @@ LAST = 100  # episodes that make up the thesis's final statistics
 #: before the key), exact ties, no online offsets, no escape, the reward detector; None: settings that change no run of the
 #: methods there were before them (the deep family's), compared as the resumed run's own values
 ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
-              "prelearn.stable_checks": 5, "backend.prelearn_engine": "torch", "backend.deep": None,
+              "prelearn.stable_checks": 5, "prelearn.margin": 1, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
               "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
               "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
               "detector": "reward", "detector_effect": 0.5}
@@ -64,7 +65,7 @@ def make_params(cfg: dict) -> Params:
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
         window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
         **{k: cfg[k] for k in (*ESCAPE_KEYS, "detector", "detector_effect") if k in cfg},
-        prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", *AUTO_FIELDS)
+        prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", "settle", *AUTO_FIELDS)
                              if k in pre}),
     )
 
@@ -88,6 +89,8 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
         if params.escape != "none" and cfg["backend"]["name"] != "tabular":
             raise ValueError(f"escape={params.escape} is built for backend=tabular only, "
                              f"not backend={cfg['backend']['name']}")
+        if params.prelearn.settle:
+            check_settles(game)
         if params.detector != "reward" and not method.prelearns:
             raise ValueError(f"detector={params.detector} applies to the CQ family, which detects interference; "
                              f"{method.name} does not")

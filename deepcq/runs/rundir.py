@@ -38,11 +38,17 @@ def _free(key: str, keys: tuple[str, ...]) -> bool:
     return any(key == k or key.startswith(k + ".") for k in keys)
 
 
+#: settings added after run directories had digests, with the value every earlier run had: left out of the
+#: digest at that value, so an earlier run keeps its directory
+LATER_KEYS = {"prelearn.margin": 1, "prelearn.settle": False}
+
+
 def result_settings(cfg: dict) -> dict:
     """The dotted settings of ``cfg`` that can change a result (all but :data:`RESULT_FREE`)."""
     from deepcq.runs.schema import flatten
 
-    return {k: v for k, v in flatten(cfg).items() if not _free(k, RESULT_FREE)}
+    return {k: v for k, v in flatten(cfg).items()
+            if not _free(k, RESULT_FREE) and not (k in LATER_KEYS and v == LATER_KEYS[k])}
 
 
 def config_digest(cfg: dict) -> str:

@@ -19,6 +19,7 @@ from deepcq.params import DEFAULT_MEMORY_LIMIT, Params, Prelearn
 from deepcq.results import RECORD_FIELDS, Prelearned, TrialResult
 from deepcq.checkpoint import CHUNK_MAX_S, NO_SLOT, Slot
 from deepcq.tabular import convergence, kernels, sparse
+from deepcq.tabular.settle import settle
 
 
 #: prelearning episodes per compiled call under ``stop=fixed`` (Ctrl-C is seen between calls)
@@ -49,8 +50,10 @@ def prelearn(game: Game, params: Prelearn, seed: int, progress=None) -> Prelearn
                 _prelearn_episodes(single, params, min(PRELEARN_CHUNK, params.episodes - at), q, buf, count, st[at:])
                 if progress is not None:
                     progress(min(PRELEARN_CHUNK, params.episodes - at))
+            if params.settle:
+                settle(single, q, buf, count, params.gamma)
         else:
-            monitor = convergence.Monitor(single, window, params.stable_checks)
+            monitor = convergence.Monitor(single, window, params.stable_checks, params.margin)
             done = 0
             while done < params.episodes:
                 chunk = min(params.check_every, params.episodes - done)
@@ -58,6 +61,8 @@ def prelearn(game: Game, params: Prelearn, seed: int, progress=None) -> Prelearn
                 done += chunk
                 if progress is not None:
                     progress(chunk)
+                if params.settle:  # the rule then reads the settled values (the walks go on from them)
+                    settle(single, q, buf, count, params.gamma)
                 if monitor.check(q, count):
                     break
             st = st[:done]

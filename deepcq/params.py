@@ -22,7 +22,7 @@ DETECTORS = ("reward", "return")
 #: CQ uses have converged, :mod:`deepcq.tabular.convergence`; ``episodes`` is then the cap)
 PRELEARN_STOPS = ("fixed", "auto")
 #: fields of :class:`Prelearn` that only ``stop=auto`` reads (left out of the cache key under ``fixed``)
-AUTO_FIELDS = ("stop", "check_every", "stable_checks", "margin")
+AUTO_FIELDS = ("stop", "check_every", "stable_checks")
 #: what ``save_tables`` keeps of the learned tables in ``trials/*.npz``: every trial's, trial 0's, none
 SAVE_TABLES = ("all", "first", "none")
 #: bytes; JSQ/JSAQ refuse larger tables before allocating
@@ -43,7 +43,6 @@ class Prelearn:
     stop: str = "fixed"  # the thesis runs all ``episodes``; ``auto`` stops once converged, ``episodes`` the cap
     check_every: int = 100  # auto: episodes between convergence checks
     stable_checks: int = 5  # auto: checks the greedy policy must stay unchanged over
-    margin: int = 1  # auto: moves off the greedy route from which the greedy routes must reach the goal too
     settle: bool = False  # mazes: Q_k replayed over its tried moves until its values settle (deepcq.tabular.settle)
     window: int = 20  # rewards per state-action that ER_k averages: the run's detector window (Params.window)
 
@@ -212,7 +211,7 @@ def check_params(p, prefix: str = "") -> None:
     if hasattr(p, "stop"):
         if p.stop not in PRELEARN_STOPS:
             raise ValueError(f"{prefix}stop must be one of {', '.join(PRELEARN_STOPS)}, got {p.stop!r}")
-        for name in ("check_every", "stable_checks", "margin"):
+        for name in ("check_every", "stable_checks"):
             value = getattr(p, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{prefix}{name} must be a positive integer, got {value!r}")

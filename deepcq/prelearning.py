@@ -33,9 +33,8 @@ def game_digest(game: Game, pre: Prelearn, seed: int) -> str:
         fields = {k: v for k, v in fields.items() if k not in AUTO_FIELDS}
     if pre.window == 20:
         del fields["window"]
-    for name, before in (("margin", 1), ("settle", False)):  # at these, the key they had before they existed
-        if fields.get(name) == before:
-            del fields[name]
+    if not fields["settle"]:  # off: the key it had before the field existed
+        del fields["settle"]
     h = hashlib.sha256()
     hash_game(h, game)
     h.update(json.dumps([game.kind, game.target, game.max_steps, game.random_placement, game.n_agents,

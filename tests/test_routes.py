@@ -130,12 +130,12 @@ def test_generated_group_prelearns_to_a_budget_that_follows_the_maze():
     assert generated_prelearn_cap(32) == 10_000 and generated_prelearn_cap(128) == 32_768
     assert generated_prelearn_cap(256) == 131_072
     pre = _compose("env=generated")
-    assert (pre["stop"], pre["episodes"]) == ("auto", 10_000)
+    assert (pre["stop"], pre["episodes"], pre["settle"]) == ("auto", 10_000, True)
     pre = _compose("env=generated", "env.size=128")
     assert (pre["stop"], pre["episodes"]) == ("auto", 32_768)
     pre = _compose("env=generated", "env.size=128", "prelearn.stop=fixed", "prelearn.episodes=10000")
     assert (pre["stop"], pre["episodes"]) == ("fixed", 10_000)
     for env in ("isr", "pursuit1", "tunnel_to_goal"):  # the thesis's games keep the thesis's budget
         pre = _compose(f"env={env}")
-        assert (pre["stop"], pre["episodes"]) == ("fixed", 10_000)
+        assert (pre["stop"], pre["episodes"], pre["settle"]) == ("fixed", 10_000, False)
     assert _compose("env=generated", "experiment=quick")["episodes"] == 3000

@@ -76,26 +76,17 @@ def test_a_corridor_settles_and_untried_moves_never_look_best():
     assert q[0].max() == pytest.approx(-(1 - 0.9 ** 9) / 0.1, rel=1e-9)
 
 
-def test_auto_with_settle_stops_sooner_and_margin_widens_the_sound_region():
+def test_auto_with_settle_stops_sooner_with_routes_from_every_routed_cell():
     g = generated_game(32, 4, 0, "swap")
     plain = prelearn(g, Prelearn(stop="auto", episodes=10_000), 0)
     done = prelearn(g, Prelearn(stop="auto", episodes=10_000, settle=True), 0)
-    wide = prelearn(g, Prelearn(stop="auto", episodes=10_000, settle=True, margin=6), 0)
-    assert done.episodes_run.sum() < plain.episodes_run.sum() and done.episodes_run.sum() < wide.episodes_run.sum()
+    assert done.episodes_run.sum() < plain.episodes_run.sum()
     for k in range(g.n_agents):
-        single, goal = g.single_agent(k), int(g.goals[k])
-        for pre in (done, wide):  # the greedy route holds from every cell with a tried route, by construction
-            on = routed(g.nbr, goal, pre.er_n[k] > 0)
-            assert routes.holds(single, pre.q[k], *_every_cell(single))[on].all()
+        single = g.single_agent(k)
+        on = routed(g.nbr, int(g.goals[k]), done.er_n[k] > 0)
+        assert on.mean() > 0.8  # the walks of a few hundred episodes try most of the maze
+        assert routes.holds(single, done.q[k], *_every_cell(single))[on].all()  # by construction
         assert routes.holds(single, plain.q[k], *_every_cell(single)).mean() < 0.5
-        # margin 6: every cell within 6 moves of the greedy route from the start routes to the goal
-        route, nxt = [int(g.starts[k])], g.nbr[np.arange(g.n_states), np.argmax(wide.q[k], axis=1)]
-        while route[-1] != goal:
-            route.append(int(nxt[route[-1]]))
-        near = np.array(route)
-        for _ in range(6):
-            near = np.unique(g.nbr[near])
-        assert routes.holds(single, wide.q[k], near.astype(np.int64), np.full(len(near), -1, np.int64)).all()
 
 
 def test_cache_key_and_run_digest_unchanged_when_off():

@@ -11,8 +11,11 @@ env:
   goal_mode: swap
 # Prelearning that follows the maze (docs/scaling.md "Prelearning that reaches every goal"): stop once
 # converged and every agent's greedy route reaches its goal, at most max(10,000, 2 x size^2) episodes
-# per agent (the thesis's fixed 10,000 leave a route unsound on a 128 x 128 maze with 8 agents).
-# prelearn.stop=fixed prelearn.episodes=10000 restores the thesis's budget.
+# per agent (the thesis's fixed 10,000 leave a route unsound on a 128 x 128 maze with 8 agents), with
+# Q_k settled on the moves it tried (deepcq/tabular/settle.py), so an agent pushed off its route still
+# has a greedy route home (docs/scaling.md "Coordination with many agents").
+# prelearn.stop=fixed prelearn.episodes=10000 prelearn.settle=false restores the thesis's prelearning.
 prelearn:
   stop: auto
   episodes: ${generated_prelearn_cap:${env.size}}
+  settle: true

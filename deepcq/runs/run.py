@@ -46,7 +46,7 @@ LAST = 100  # episodes that make up the thesis's final statistics
 #: before the key), exact ties, no online offsets, no escape, the reward detector; None: settings that change no run of the
 #: methods there were before them (the deep family's), compared as the resumed run's own values
 ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
-              "prelearn.stable_checks": 5, "prelearn.margin": 1, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
+              "prelearn.stable_checks": 5, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
               "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
               "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
               "detector": "reward", "detector_effect": 0.5}

@@ -53,8 +53,8 @@ def _states(game: Game, cell: np.ndarray, tgt: np.ndarray) -> np.ndarray:
 class Monitor:
     """The convergence test of one single-agent prelearning run, fed the tables at every check."""
 
-    def __init__(self, single: Game, window: int, stable_checks: int, margin: int = 1):
-        self.game, self.window, self.stable_checks, self.margin = single, window, stable_checks, margin
+    def __init__(self, single: Game, window: int, stable_checks: int):
+        self.game, self.window, self.stable_checks = single, window, stable_checks
         self.previous: np.ndarray | None = None
         self.unchanged = 0  # consecutive checks at which the relevant greedy actions equalled the previous check's
         self.route_cells, self.route_targets = routes.placements(single)  # (c)
@@ -94,8 +94,6 @@ class Monitor:
             while ends[self.start] == self.goal and route[-1] != self.goal:
                 route.append(int(nxt[route[-1]]))
             side = np.unique(g.nbr[route])  # one exploring move or bump off the route
-            for _ in range(self.margin - 1):  # prelearn.margin: that many moves off it
-                side = np.unique(g.nbr[side])
             if ends[self.start] != self.goal or np.any(ends[side] != self.goal):
                 return None
             on = np.zeros(g.n_cells, dtype=bool)

@@ -53,7 +53,7 @@ def prelearn(game: Game, params: Prelearn, seed: int, progress=None) -> Prelearn
             if params.settle:
                 settle(single, q, buf, count, params.gamma)
         else:
-            monitor = convergence.Monitor(single, window, params.stable_checks, params.margin)
+            monitor = convergence.Monitor(single, window, params.stable_checks)
             done = 0
             while done < params.episodes:
                 chunk = min(params.check_every, params.episodes - done)

@@ -114,3 +114,20 @@ def test_pursuit_refuses_settle_in_one_line():
     with pytest.raises(ConfigError, match=r"prelearn.settle=true needs a maze game, not pursuit") as exc:
         check_config(cfg)
     assert "\n" not in str(exc.value)
+
+
+def test_coordination_study_traces_tables_and_refuses_bad_input(tmp_path, capsys):
+    from deepcq.studies.coordination import coordination_main
+
+    out = tmp_path / "c.json"
+    r = coordination_main(["--size", "16", "--agents", "2", "--trials", "1", "--episodes", "30", "--quiet",
+                           "--json", str(out)])
+    tables = r["tables"]
+    assert set(tables) == {"plain", "settled", "exact"} and out.exists()
+    assert min(tables["exact"]["sound"]) == 1.0
+    assert np.mean(tables["settled"]["sound"]) >= np.mean(tables["plain"]["sound"])
+    assert r["planner"]["makespan"] >= r["lower_bound"]
+    assert "| settled |" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exc:
+        coordination_main(["--trials", "0"])
+    assert exc.value.code == 2 and "--trials must be >= 1, got 0" in capsys.readouterr().err

@@ -379,6 +379,7 @@ def saved_tables(argv: list[str]) -> list[dict]:
 #: the subcommands of ``python -m deepcq.bench`` (each answers ``--help``)
 SUBCOMMANDS = {"scaling": "speed and memory on generated mazes (docs/scaling.md; about 8 min)",
                "learning": "steps to goal on generated mazes against the optimum (docs/scaling.md; about 7 min)",
+               "coordination": "why many agents stall on a large generated maze (docs/scaling.md; 1-8 min)",
                "torchrl_env": "the native TorchRL env against PettingZooWrapper (docs/torchrl_env.md; seconds)",
                "tables": "PATH.json: print the tables of a saved scaling or learning run"}
 EPILOG = ("subcommands (python -m deepcq.bench SUB --help): "
@@ -405,6 +406,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         from deepcq.studies import learning
 
         return learning.learning_main(args[1:])
+    if args[:1] == ["coordination"]:  # prelearned tables and stalls on one generated maze (deepcq/studies/coordination.py)
+        from deepcq.studies import coordination
+
+        return coordination.coordination_main(args[1:])
     if args[:1] == ["tables"]:
         return saved_tables(args[1:])
     if args[:1] == ["torchrl_env"]:  # the native TorchRL env against PettingZooWrapper (deepcq/studies/torchrl_bench.py)

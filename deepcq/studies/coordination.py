@@ -39,6 +39,7 @@ from deepcq.tabular.learner import CQLearner, prelearn, run_cq
 
 COMMAND = "python -m deepcq.bench coordination"
 TRACED = 500  # last steps of a capped episode read per agent
+TABLES = ("plain", "settled", "exact")
 TRACE_EPISODES = 50  # episodes traced after a plain trial, looking for capped ones
 
 
@@ -106,7 +107,7 @@ def coordination(opts) -> dict:
     planned = evaluate(game, 16, 0)
     out = {"game": game.name, "method": method.name, "lower_bound": bound, "planner": planned, "tables": {}}
     cap = generated_prelearn_cap(opts.size)
-    for name in ("plain", "settled", "exact"):
+    for name in opts.tables:
         t0 = time.perf_counter()
         if name == "exact":
             pre, episodes = exact_prelearned(game), None
@@ -118,7 +119,7 @@ def coordination(opts) -> dict:
         row.update(train_rows(game, method, pre, opts.trials, opts.episodes))
         if name == "plain":
             row["stalled"] = stalls(game, method, pre, opts.episodes)
-        if name == "exact":
+        if name == "exact" and opts.partners:
             row["partners"] = {p: train_rows(game, method, pre, 1, opts.episodes, p) for p in opts.partners}
         out["tables"][name] = row
         if opts.verbose:
@@ -138,14 +139,14 @@ def report(r: dict) -> str:
         eps = "-" if t["prelearn_episodes"] is None else f"{min(t['prelearn_episodes']):,}-{max(t['prelearn_episodes']):,}"
         lines.append(f"| {name} | {min(t['sound']):.2f} / {np.mean(t['sound']):.2f} | {eps} | {t['prelearn_s']:.1f} | "
                      f"{t['steps']:.1f} ± {t['std']:.1f} | {t['finished']:.3f} | {t['steps'] / best:.2f} | {t['seconds']:.1f} |")
-    stalled = r["tables"]["plain"]["stalled"]
+    stalled = r["tables"].get("plain", {}).get("stalled")
     if stalled:
         lines += ["", "Agents out at the cap under `plain` (last 500 steps of each capped episode traced):", "",
                   "| agent | cells visited | of them, greedy route holds from | most moves off its route | acted on a pair | collisions |",
                   "|---|---|---|---|---|---|"]
         lines += [f"| {s['agent']} | {s['cells']} | {s['route_holds_from']} | {s['moves_off_route']} | "
                   f"{s['acted_on_pair']:.2f} | {s['collisions']:.2f} |" for s in stalled]
-    partners = r["tables"]["exact"].get("partners") or {}
+    partners = r["tables"].get("exact", {}).get("partners") or {}
     if partners:
         lines += ["", "Partner rules on the exact tables (1 trial):", "",
                   "| partner | steps (last 100) | finished | steps / optimum |", "|---|---|---|---|"]
@@ -166,6 +167,8 @@ def coordination_main(argv: list[str]) -> dict:
     ap.add_argument("--episodes", type=int, default=2000)
     ap.add_argument("--partners", nargs="*", default=[], choices=PARTNERS, metavar="RULE",
                     help=f"partner rules to add on the exact tables ({', '.join(PARTNERS)})")
+    ap.add_argument("--tables", nargs="+", default=list(TABLES), choices=TABLES,
+                    help="the prelearned tables to compare (plain auto prelearning takes minutes from 256 x 256 on)")
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--quiet", dest="verbose", action="store_false")
     opts = ap.parse_args(argv)

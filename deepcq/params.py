@@ -64,6 +64,7 @@ class Params:
     escape_window: int = 100  # probe: episodes compared before and after
     detector: str = "reward"  # the thesis; return: the one-step return against the prelearned values
     detector_effect: float = 0.5  # return: the least mean difference a window must show (half a move)
+    detector_radius: int = 0  # mazes: only agents within this many moves take part in stage 2 and BD (0: all, the thesis)
     prelearn: Prelearn = dataclasses.field(default_factory=Prelearn)  # the single-agent phase (prelearn.*)
 
     def __post_init__(self):
@@ -205,6 +206,9 @@ def check_params(p, prefix: str = "") -> None:
     if hasattr(p, "detector"):
         if p.detector not in DETECTORS:
             raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {p.detector!r}")
+        r = p.detector_radius
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise ValueError(f"detector_radius must be an integer >= 0 (0: every agent), got {r!r}")
         v = p.detector_effect
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0 or v == float("inf"):
             raise ValueError(f"detector_effect must be a finite number >= 0, got {v!r}")

@@ -131,3 +131,26 @@ def test_coordination_study_traces_tables_and_refuses_bad_input(tmp_path, capsys
     with pytest.raises(SystemExit) as exc:
         coordination_main(["--trials", "0"])
     assert exc.value.code == 2 and "--trials must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_detector_radius_opens_pairs_only_between_near_cells_and_refuses_pursuit():
+    from deepcq.methods import METHODS
+    from deepcq.params import Params
+    from deepcq.studies.scaling import exact_prelearned
+    from deepcq.tabular.learner import run_cq
+
+    g = generated_game(32, 8, 0, "swap")
+    pre = exact_prelearned(g)
+    rc = g.cell_rc
+
+    def spans(radius):
+        pairs = run_cq(g, METHODS["gpcqbd"], Params(detector_radius=radius), pre, 0, episodes=60).tables["aug_pairs"]
+        return np.abs(rc[pairs[:, 1]] - rc[pairs[:, 2]]).sum(axis=1)
+
+    assert spans(2).max() <= 2  # stage 2 and BD alike
+    assert spans(0).max() > 2  # the thesis's detector: pairs with agents anywhere
+    with pytest.raises(ConfigError, match=r"detector_radius=2 needs a maze game, not pursuit"):
+        check_config(_compose("env=pursuit1", "detector_radius=2"))
+    with pytest.raises(ConfigError, match=r"detector_radius must be an integer >= 0 \(0: every agent\), got -1"):
+        check_config(_compose("detector_radius=-1"))
+    assert _compose("env=generated")["detector_radius"] == 2 and _compose("env=isr")["detector_radius"] == 0

@@ -15,6 +15,10 @@ env:
 # Q_k settled on the moves it tried (deepcq/tabular/settle.py), so an agent pushed off its route still
 # has a greedy route home (docs/scaling.md "Coordination with many agents").
 # prelearn.stop=fixed prelearn.episodes=10000 prelearn.settle=false restores the thesis's prelearning.
+# Only agents within 2 moves (those a collision can involve) take part in the detector's stage 2 and BD:
+# with 16 agents every other agent's cell would otherwise open pairs (docs/scaling.md "Coordination with
+# many agents"); detector_radius=0 restores the thesis's detector.
+detector_radius: 2
 prelearn:
   stop: auto
   episodes: ${generated_prelearn_cap:${env.size}}

@@ -270,7 +270,7 @@ class BatchedCQ(TrialBatch):
                 g.max_steps, m.greedy, m.pessimistic, m.break_deadlock, m.update_unaugmented,
                 self.params.epsilon, self.t_crit, episodes, cfg.train_every, self.params.partner_code,
                 cfg.tie_tolerance, cfg.offset_td, self.params.gamma, self.det_q, self.det_mu, self.det_effect,
-                self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
+                self.params.detector_radius, self.q, self.er, self.er_n, self.w1_buf, self.w1_n,
                 self.aug_keys, self.aug_rows, self.aug_q, self.aug_meta, self.aug_used, self.aug_state_n, self.aug_n,
                 self.w2_keys, self.w2_rows, self.w2_buf, self.w2_n, self.w2_used,
                 self.ep, self.pos, self.active, self.prev_s, self.ret, self.rng, self.status,

@@ -149,7 +149,7 @@ def cq_segments(
     nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
     epsilon, t_crit, end_episode, step_budget, partner, tie_tol, offset_step, gamma, det_q, det_mu, det_effect,
-    q, er, er_n, w1_buf, w1_n,
+    det_radius, q, er, er_n, w1_buf, w1_n,
     aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n, aug_n,
     w2_keys, w2_rows, w2_buf, w2_n, w2_used,
     ep, pos, active, prev_s, ret, rng, status,
@@ -166,7 +166,7 @@ def cq_segments(
     ``offset_step`` the ``offset_td`` step of a matched pair's offset (0: none; :func:`_offset_td`);
     ``det_q`` the prelearned ``Q_k`` of ``detector=return`` (``[B, 0, S, 4]``: the reward detector),
     ``det_mu`` what the windows are tested against (``er``; zeros for ``return``) and ``det_effect`` the
-    least effect (``deepcq.tabular.kernels.detector_value``)."""
+    least effect (``deepcq.tabular.kernels.detector_value``), ``det_radius`` the ``detector_radius``."""
     h, h2, v = forward_scratch(q_sizes, t_sizes)
     v2 = np.empty(4, np.float32)
     n = pos.shape[1]
@@ -177,7 +177,7 @@ def cq_segments(
         status[b] = _cq_segment_loop(
             nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
             sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode,
-            step_budget, partner, tie_tol, offset_step, gamma, det_q[b], det_mu[b], det_effect, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b],
+            step_budget, partner, tie_tol, offset_step, gamma, det_q[b], det_mu[b], det_effect, det_radius, q[b], er[b], er_n[b], w1_buf[b], w1_n[b], aug_keys[b],
             aug_rows[b], aug_q[b], aug_meta[b], aug_used[b], aug_state_n[b], aug_n[b], w2_keys[b], w2_rows[b],
             w2_buf[b], w2_n[b], w2_used[b],
             ep[b], pos[b], active[b], prev_s[b], ret[b], rng[b],
@@ -208,7 +208,7 @@ def _record(rep, rep_n, c0, c1, c2, c3, c4, c5, c6, c7):
 def _cq_segment_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode, step_budget,
-        partner, tie_tol, offset_step, gamma, det_q, det_mu, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
+        partner, tie_tol, offset_step, gamma, det_q, det_mu, det_effect, det_radius, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q,
         aug_meta, aug_used, aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret, rng,
         act, onehot, own, other, g0, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
@@ -219,7 +219,7 @@ def _cq_segment_loop(
     n_states = q.shape[1]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
-    det = (det_mu, det_q, det_effect, gamma)
+    det = (det_mu, det_q, det_effect, gamma, det_radius, cell_rc)
     while ep[EP_INDEX] < end_episode:
         if ep[EP_SEG] >= step_budget:
             return SEGMENT

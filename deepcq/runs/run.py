@@ -49,7 +49,7 @@ ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_eve
               "prelearn.stable_checks": 5, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
               "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
               "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
-              "detector": "reward", "detector_effect": 0.5}
+              "detector": "reward", "detector_effect": 0.5, "detector_radius": 0}
 
 
 ConfigError = rundir.ConfigError
@@ -64,7 +64,7 @@ def make_params(cfg: dict) -> Params:
     return Params(
         episodes=cfg.get("episodes"), epsilon=cfg["epsilon"], alpha=cfg["alpha"], gamma=cfg["gamma"],
         window=cfg["window"], p_th=cfg["p_th"], partner=cfg.get("partner", "random"),
-        **{k: cfg[k] for k in (*ESCAPE_KEYS, "detector", "detector_effect") if k in cfg},
+        **{k: cfg[k] for k in (*ESCAPE_KEYS, "detector", "detector_effect", "detector_radius") if k in cfg},
         prelearn=Prelearn(**{k: pre[k] for k in ("episodes", "epsilon", "alpha", "gamma", "per_trial", "settle", *AUTO_FIELDS)
                              if k in pre}),
     )
@@ -91,6 +91,9 @@ def check_config(cfg: dict) -> tuple[Game, Method, Params]:
                              f"not backend={cfg['backend']['name']}")
         if params.prelearn.settle:
             check_settles(game)
+        if params.detector_radius and game.kind != "maze":
+            raise ValueError(f"detector_radius={params.detector_radius} needs a maze game, not {game.kind} "
+                             f"{game.name!r} (its states are offsets to the target; detector_radius=0: every agent)")
         if params.detector != "reward" and not method.prelearns:
             raise ValueError(f"detector={params.detector} applies to the CQ family, which detects interference; "
                              f"{method.name} does not")

@@ -65,7 +65,8 @@ def generated(size: int, n_agents: int, max_trials: int) -> StudyGame:
     # the thesis's fixed 10,000 prelearning episodes, as recorded (env=generated's own default follows the maze)
     return StudyGame(f"generated{size}_{n_agents}a", "generated",
                 (f"env.size={size}", f"env.n_agents={n_agents}", f"max_steps={GENERATED_MAX_STEPS}",
-                 "prelearn.stop=fixed", "prelearn.episodes=10000", "prelearn.settle=false"), max_trials)
+                 "prelearn.stop=fixed", "prelearn.episodes=10000", "prelearn.settle=false",
+                 "detector_radius=0"), max_trials)
 
 
 # -- running cells -------------------------------------------------------------------------------

@@ -365,19 +365,29 @@ def differs(buf, mu, t_crit, effect):
     return abs(mean / buf.shape[0] - mu) >= effect
 
 
+@njit(cache=True)
+def near(cell_rc, a, b, radius):
+    """Cells ``a`` and ``b`` are within ``radius`` moves on the grid (Manhattan); radius 0: always."""
+    return radius <= 0 or abs(cell_rc[a, 0] - cell_rc[b, 0]) + abs(cell_rc[a, 1] - cell_rc[b, 1]) <= radius
+
+
 @njit(cache=True, inline="always")
-def detect(k, a, x, mu, effect, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit,
+def detect(k, a, x, mu, det, terminal, s, s_new, prev_s, has_prev, was_greedy, sw_break_deadlock, t_crit,
            episode, q, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used, aug_state_n,
            w2_keys, w2_rows, w2_buf, w2_n, w2_used):
     """docs/behaviour.md 5 steps 3-5 for agent ``k``: the stage-1 and stage-2 tests of the detector's value
-    ``x`` against its single-agent prediction ``mu`` (:func:`detector_value`), and BD, opening pairs."""
+    ``x`` against its single-agent prediction ``mu`` (:func:`detector_value`), and BD, opening pairs;
+    ``det`` is :func:`detector_value`'s with the radius and the cells' rows and columns after it: a radius
+    > 0 (``detector_radius``, mazes: states are cells) lets only agents that near take part (a call
+    keeps under 31 arguments, which numba inlines)."""
+    effect, radius, rc = det[2], det[4], det[5]
     n, n_states, n_actions = s.shape[0], q.shape[1], q.shape[2]
     sk = s[k]
     row1 = sk * n_actions + a
     full = push(w1_buf[k], w1_n[k], row1, x)
     if full and er_n[k, sk, a] > 0 and differs(w1_buf[k, row1], mu, t_crit, effect):
         for l in range(n):
-            if l == k:
+            if l == k or not near(rc, sk, s[l], radius):
                 continue
             dup = False
             for j in range(l):
@@ -406,7 +416,7 @@ def detect(k, a, x, mu, effect, terminal, s, s_new, prev_s, has_prev, was_greedy
             if l == k:
                 continue
             sl = s_new[l]
-            if sparse.lookup(aug_keys, aug_rows, aug_key(k, s_new[k], sl, n_states)) < 0:
+            if not near(rc, sk, sl, radius) or sparse.lookup(aug_keys, aug_rows, aug_key(k, s_new[k], sl, n_states)) < 0:
                 continue
             before = False
             for j in range(n):
@@ -426,7 +436,7 @@ def detector_value(k, a, r, terminal, s, s_new, det):
     values predict for the step, ``Q0_k(s_k, a)``: 0 in the single-agent game, whatever the rewards.
     ``det`` is ``(mu table, Q0_k, least effect, gamma)``: the mu table is ``ER_k`` for the reward detector
     and zeros for the return detector (the partner rule ``significant`` ranks windows against it too)."""
-    mu_table, det_q, _, gamma = det
+    mu_table, det_q, gamma = det[0], det[1], det[3]
     mu = mu_table[k, s[k], a]
     if det_q.shape[0] == 0:
         return r, mu
@@ -445,7 +455,7 @@ def observe(k, done, s, s_new, prev_s, actions, reward, active, was_greedy, ret,
     ret[k] += r
     terminal = done or not active[k]
     x, mu = detector_value(k, actions[k], r, terminal, s, s_new, det)
-    detect(k, actions[k], x, mu, det[2], terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k],
+    detect(k, actions[k], x, mu, det, terminal, s, s_new, prev_s, ep[EP_HAS_PREV] == 1, was_greedy[k],
            sw_break_deadlock, t_crit, ep[EP_INDEX], q, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta,
            aug_used, aug_state_n, w2_keys, w2_rows, w2_buf, w2_n, w2_used)
     return terminal
@@ -527,8 +537,9 @@ def cq_run(
     sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented,
     epsilon, alpha, gamma, t_crit, end_episode, partner,
     # the detector (docs/behaviour.md 5): prelearned Q_k for detector=return (empty: the reward detector), what
-    # the windows are tested against per (agent, state, action) (ER_k; zeros for detector=return), least effect
-    det_q, det_mu, det_effect,
+    # the windows are tested against per (agent, state, action) (ER_k; zeros for detector=return), least effect,
+    # and the radius within which other agents take part (detector_radius; 0: all)
+    det_q, det_mu, det_effect, det_radius,
     # learner state: Q_k, expected rewards, stage-1 windows
     q, er, er_n, w1_buf, w1_n,
     # augmented pairs (sparse): key map, Q rows, metadata, used rows, per-state counts, updates per row
@@ -552,7 +563,7 @@ def cq_run(
     return _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        partner, det_q, det_mu, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        partner, det_q, det_mu, det_effect, det_radius, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
         aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
@@ -564,7 +575,7 @@ def cq_run(
 def _cq_loop(
         nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
         sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, alpha, gamma, t_crit, end_episode,
-        partner, det_q, det_mu, det_effect, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
+        partner, det_q, det_mu, det_effect, det_radius, q, er, er_n, w1_buf, w1_n, aug_keys, aug_rows, aug_q, aug_meta, aug_used,
         aug_state_n, aug_n,
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret,
         out_steps, out_truncated, out_collisions, out_returns, out_aug, trace_ep, trace_cells, trace_info,
@@ -574,7 +585,7 @@ def _cq_loop(
     n_states = q.shape[1]
     s, s_new, actions, acted, was_greedy, new_pos, reward, collided, scratch_i, scratch_b, n_match, match_agent, \
         match_row, codes = scratch
-    det = (det_mu, det_q, det_effect, gamma)
+    det = (det_mu, det_q, det_effect, gamma, det_radius, cell_rc)
     while ep[EP_INDEX] < end_episode:
         room, tgt = open_step(nbr, cell_rc, height, width, starts, target, random_placement, ep, pos, active, ret, rng,
                               s, aug_used, aug_q, aug_keys, w2_used, w2_buf, w2_keys)

@@ -283,7 +283,7 @@ class CQLearner:
                 game.random_placement, game.rewards, game.max_steps,
                 method.greedy, method.pessimistic, method.break_deadlock, method.update_unaugmented,
                 params.epsilon, params.alpha, params.gamma, self.t_crit, end, params.partner_code,
-                self.det_q, self.det_mu, self.det_effect,
+                self.det_q, self.det_mu, self.det_effect, params.detector_radius,
                 st.q, st.er, st.er_n, st.w1_buf, st.w1_n,
                 st.aug_keys, st.aug_rows, st.aug_q, st.aug_meta, st.aug_used, st.aug_state_n, st.aug_n,
                 st.w2_keys, st.w2_rows, st.w2_buf, st.w2_n, st.w2_used,

@@ -124,7 +124,7 @@ def test_coordination_study_traces_tables_and_refuses_bad_input(tmp_path, capsys
                            "--json", str(out)])
     tables = r["tables"]
     assert set(tables) == {"plain", "settled", "exact"} and out.exists()
-    assert min(tables["exact"]["sound"]) == 1.0
+    assert min(tables["exact"]["sound"]) == 1.0 and set(tables["exact"]["radius"]) == {0, 2}
     assert np.mean(tables["settled"]["sound"]) >= np.mean(tables["plain"]["sound"])
     assert r["planner"]["makespan"] >= r["lower_bound"]
     assert "| settled |" in capsys.readouterr().out

@@ -9,8 +9,10 @@
 * ``exact``: the shortest-path tables (what prelearning converges to; :func:`exact_prelearned`).
 
 For each: the share of cells from which each agent's greedy route alone reaches its goal, the
-prelearning's episodes and seconds, and the trials' steps (last 100 episodes pooled), finished share
-and seconds against the optimum.  The optimum is the lower bound (the longest single-agent shortest
+prelearning's episodes and seconds, and, for each ``detector_radius`` of ``--radii`` (0: the thesis's
+detector), the trials' steps (last 100 episodes pooled), finished share and seconds against the
+optimum, the pairs opened, and in one traced episode how far apart an agent and the agent of the pair
+it acted on were.  The optimum is the lower bound (the longest single-agent shortest
 path) when the reference planner (:mod:`deepcq.envs.planner`) finds a plan of that makespan, so
 ``steps / optimum`` is against a reachable figure.  Then the capped episodes under ``plain`` are traced:
 for each agent still out at the cap, where it spent its last 500 steps (cells, whether the greedy
@@ -35,12 +37,13 @@ from deepcq.params import PARTNERS, Params, Prelearn
 from deepcq.runs.resolvers import generated_prelearn_cap
 from deepcq.studies.scaling import exact_prelearned
 from deepcq.tabular import routes
-from deepcq.tabular.learner import CQLearner, prelearn, run_cq
+from deepcq.tabular.learner import CQLearner, prelearn
 
 COMMAND = "python -m deepcq.bench coordination"
 TRACED = 500  # last steps of a capped episode read per agent
 TABLES = ("plain", "settled", "exact")
-TRACE_EPISODES = 50  # episodes traced after a plain trial, looking for capped ones
+TRACE_EPISODES = 50
+SHOWN = 8  # stalled agents listed (all are counted)  # episodes traced after a plain trial, looking for capped ones
 
 
 def sound_share(game, q: np.ndarray) -> np.ndarray:
@@ -67,12 +70,26 @@ def off_route(game, q: np.ndarray, k: int) -> np.ndarray:
     return dist
 
 
-def train_rows(game, method, pre, trials: int, episodes: int, partner: str = "random") -> dict:
+def train_rows(game, method, pre, trials: int, episodes: int, partner: str = "random", radius: int = 0) -> dict:
+    """The trials' steps (last 100 pooled), finished share and seconds, then one more episode of trial 0
+    traced: how far the agent acted on was, over every step an agent acted on a pair."""
     t0 = time.perf_counter()
-    last = np.concatenate([np.asarray(run_cq(game, method, Params(partner=partner), pre, seed, episodes=episodes).steps)[-100:]
-                           for seed in range(trials)])
-    return {"steps": float(last.mean()), "std": float(last.std()), "finished": float((last < game.max_steps).mean()),
-            "seconds": time.perf_counter() - t0}
+    last = []
+    for seed in range(trials):
+        learner = CQLearner(game, method, Params(partner=partner, detector_radius=radius), pre, seed)
+        last.append(np.asarray(learner.train(episodes).steps)[-100:])
+    row = {"steps": float(np.concatenate(last).mean()), "std": float(np.concatenate(last).std()),
+           "finished": float((np.concatenate(last) < game.max_steps).mean()), "seconds": time.perf_counter() - t0,
+           "pairs": int(learner.state.aug_used[0])}
+    learner.train(1, trace_episode=0)  # the last trial's next episode (its records are not counted)
+    tr, rc = learner.trace, game.cell_rc
+    t, k = np.nonzero(tr.info[:, :, 2] >= 0)
+    apart = np.abs(rc[tr.cells[t, k]] - rc[tr.cells[t, tr.info[t, k, 2]]]).sum(axis=1)
+    acting = np.count_nonzero(tr.info[:, :, 0] >= 0)
+    row.update({"on_pair_share": len(t) / max(1, acting),
+                "partner_apart_median": float(np.median(apart)) if len(apart) else None,
+                "partner_within_2": float((apart <= 2).mean()) if len(apart) else None})
+    return row
 
 
 def stalls(game, method, pre, episodes: int) -> list[dict]:
@@ -116,11 +133,11 @@ def coordination(opts) -> dict:
             episodes = pre.episodes_run.tolist()
         row = {"prelearn_s": time.perf_counter() - t0, "prelearn_episodes": episodes,
                "sound": sound_share(game, pre.q).tolist()}
-        row.update(train_rows(game, method, pre, opts.trials, opts.episodes))
+        row["radius"] = {r: train_rows(game, method, pre, opts.trials, opts.episodes, radius=r) for r in opts.radii}
         if name == "plain":
             row["stalled"] = stalls(game, method, pre, opts.episodes)
         if name == "exact" and opts.partners:
-            row["partners"] = {p: train_rows(game, method, pre, 1, opts.episodes, p) for p in opts.partners}
+            row["partners"] = {p: train_rows(game, method, pre, 1, opts.episodes, p) for p in opts.partners}  # radius 0
         out["tables"][name] = row
         if opts.verbose:
             print(f"[{name}] {json.dumps(row, default=float)}", file=sys.stderr, flush=True)
@@ -133,22 +150,32 @@ def report(r: dict) -> str:
     lines = [f"{r['game']}, {r['method']}: lower bound {best}; planner makespan {p['makespan']} "
              f"(every agent home: {p['csr'] == 1.0}, {p['wall_s']:.1f} s)", "",
              "| tables | cells with a sound greedy route (agents: min / mean) | prelearning episodes per agent | "
-             "prelearning s | steps (last 100, pooled) | finished | steps / optimum | seconds |",
-             "|---|---|---|---|---|---|---|---|"]
+             "prelearning s | detector_radius | steps (last 100, pooled) | finished | steps / optimum | pairs (last trial) | "
+             "steps on a pair | partner: median cells apart / share within 2 | seconds |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, t in r["tables"].items():
         eps = "-" if t["prelearn_episodes"] is None else f"{min(t['prelearn_episodes']):,}-{max(t['prelearn_episodes']):,}"
-        lines.append(f"| {name} | {min(t['sound']):.2f} / {np.mean(t['sound']):.2f} | {eps} | {t['prelearn_s']:.1f} | "
-                     f"{t['steps']:.1f} ± {t['std']:.1f} | {t['finished']:.3f} | {t['steps'] / best:.2f} | {t['seconds']:.1f} |")
+        for radius, v in t["radius"].items():
+            apart = ("-" if v["partner_apart_median"] is None
+                     else f"{v['partner_apart_median']:.0f} / {v['partner_within_2']:.3f}")
+            lines.append(f"| {name} | {min(t['sound']):.2f} / {np.mean(t['sound']):.2f} | {eps} | {t['prelearn_s']:.1f} | "
+                         f"{radius} | {v['steps']:.1f} ± {v['std']:.1f} | {v['finished']:.3f} | {v['steps'] / best:.2f} | "
+                         f"{v['pairs']:,} | {v['on_pair_share']:.2f} | {apart} | {v['seconds']:.1f} |")
     stalled = r["tables"].get("plain", {}).get("stalled")
     if stalled:
-        lines += ["", "Agents out at the cap under `plain` (last 500 steps of each capped episode traced):", "",
+        lines += ["", "Agents out at the cap under `plain`, detector_radius 0 (last 500 steps of each capped episode traced):", "",
                   "| agent | cells visited | of them, greedy route holds from | most moves off its route | acted on a pair | collisions |",
                   "|---|---|---|---|---|---|"]
         lines += [f"| {s['agent']} | {s['cells']} | {s['route_holds_from']} | {s['moves_off_route']} | "
-                  f"{s['acted_on_pair']:.2f} | {s['collisions']:.2f} |" for s in stalled]
+                  f"{s['acted_on_pair']:.2f} | {s['collisions']:.2f} |" for s in stalled[:SHOWN]]
+        unsound = sum(s["route_holds_from"] == 0 for s in stalled)
+        lines += ["", f"{len(stalled)} agents out at the cap in all ({', '.join(map(str, sorted({s['agent'] for s in stalled})))}); "
+                  f"{unsound} of them on cells none of whose greedy routes holds; "
+                  f"{min(s['moves_off_route'] for s in stalled)}-{max(s['moves_off_route'] for s in stalled)} moves off their routes"
+                  + (f" (the first {SHOWN} shown)" if len(stalled) > SHOWN else "")]
     partners = r["tables"].get("exact", {}).get("partners") or {}
     if partners:
-        lines += ["", "Partner rules on the exact tables (1 trial):", "",
+        lines += ["", "Partner rules on the exact tables (1 trial, detector_radius 0):", "",
                   "| partner | steps (last 100) | finished | steps / optimum |", "|---|---|---|---|"]
         lines += [f"| {k} | {v['steps']:.1f} ± {v['std']:.1f} | {v['finished']:.3f} | {v['steps'] / best:.2f} |"
                   for k, v in partners.items()]
@@ -169,12 +196,16 @@ def coordination_main(argv: list[str]) -> dict:
                     help=f"partner rules to add on the exact tables ({', '.join(PARTNERS)})")
     ap.add_argument("--tables", nargs="+", default=list(TABLES), choices=TABLES,
                     help="the prelearned tables to compare (plain auto prelearning takes minutes from 256 x 256 on)")
+    ap.add_argument("--radii", nargs="+", type=int, default=[0, 2], metavar="R",
+                    help="detector_radius values each table is trained with (0: the thesis's detector)")
     ap.add_argument("--json", metavar="PATH")
     ap.add_argument("--quiet", dest="verbose", action="store_false")
     opts = ap.parse_args(argv)
     for name in ("trials", "episodes"):
         if getattr(opts, name) < 1:
             ap.error(f"--{name} must be >= 1, got {getattr(opts, name)}")
+    if any(r < 0 for r in opts.radii):
+        ap.error(f"--radii must be >= 0, got {' '.join(map(str, opts.radii))}")
     try:
         if not get_method(opts.method).prelearns:
             ap.error(f"--method {opts.method}: a CQ-family method (cq, gcq, pcq, gpcq, gpcqbd, gpcqwu)")

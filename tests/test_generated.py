@@ -55,7 +55,7 @@ def test_same_seed_same_game_different_seeds_differ():
 
 
 def test_sizes_and_agent_limits():
-    assert generated_game(MAX_SIZE // 2, MAX_AGENTS, 0).n_agents == MAX_AGENTS  # 128 x 128, 16 agents
+    assert generated_game(MAX_SIZE // 2, MAX_AGENTS, 0).n_agents == MAX_AGENTS  # 128 x 128, 64 agents
     assert generated_game(4, 2, 0).free.shape == (4, 4)
 
 
@@ -63,8 +63,8 @@ def test_sizes_and_agent_limits():
     (dict(size=3), "size must be an integer in 4..256, got 3"),
     (dict(size=300), "size must be an integer in 4..256, got 300"),
     (dict(size=16.5), "size must be an integer in 4..256, got 16.5"),
-    (dict(n_agents=0), "n_agents must be an integer in 2..16, got 0"),
-    (dict(n_agents=17), "n_agents must be an integer in 2..16, got 17"),
+    (dict(n_agents=0), "n_agents must be an integer in 2..64, got 0"),
+    (dict(n_agents=65), "n_agents must be an integer in 2..64, got 65"),
     (dict(goal_mode="ring"), "unknown goal_mode 'ring'; allowed: swap, shared"),
     (dict(seed=-1), "seed must be an integer >= 0, got -1"),
     (dict(size=4, n_agents=16), "size 4 is too small for 16 agents"),

@@ -1,7 +1,7 @@
 # @package _global_
 # A generated maze (deepcq/envs/generated.py): rooms joined by narrow corridors.
 #   env=generated env.size=64 env.n_agents=8 env.seed=3 env.goal_mode=shared
-# size 4..256, n_agents 2..16, goal_mode swap (agent k's goal is agent k+1's start) or shared (one goal).
+# size 4..256, n_agents 2..64, goal_mode swap (agent k's goal is agent k+1's start) or shared (one goal).
 env:
   name: generated-${env.size}x${env.size}-${env.n_agents}a-${env.goal_mode}-s${env.seed}
   kind: generated

@@ -1,4 +1,4 @@
-"""Generated maze games of any size: rooms joined by narrow corridors, for 2 to 16 agents.
+"""Generated maze games of any size: rooms joined by narrow corridors, for 2 to 64 agents.
 
 ``generated_game(size, n_agents, seed, goal_mode)`` builds a :class:`~deepcq.envs.layout.Layout`
 and goes through :func:`~deepcq.envs.game.maze_game`, so the environments, the solver and every
@@ -34,7 +34,7 @@ from deepcq.envs.layout import MOVES, Layout, blocked_by_cells
 
 GOAL_MODES = ("swap", "shared")
 MIN_SIZE, MAX_SIZE = 4, 256
-MIN_AGENTS, MAX_AGENTS = 2, 16
+MIN_AGENTS, MAX_AGENTS = 2, 64
 PLACEMENT_TRIES = 200
 
 
@@ -229,7 +229,7 @@ def generated_game(size: int = 32, n_agents: int = 4, seed: int = 0, goal_mode: 
                    name: str | None = None) -> Game:
     """A generated maze game (rooms and narrow corridors), ``size x size``, ``n_agents`` agents.
 
-    ``size`` 4..256, ``n_agents`` 2..16, ``seed`` >= 0, ``goal_mode`` ``"swap"`` (agent k's goal is
+    ``size`` 4..256, ``n_agents`` 2..64, ``seed`` >= 0, ``goal_mode`` ``"swap"`` (agent k's goal is
     agent k+1's start) or ``"shared"`` (one goal for all).  Bad values raise a one-line ValueError.
     """
     layout = generated_layout(size, n_agents, seed, goal_mode, room=room, loops=loops, name=name)

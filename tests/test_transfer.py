@@ -23,6 +23,15 @@ GRID = """
 .........
 """
 
+OPEN = """
+........
+..##....
+...#..#.
+.#....#.
+.#..###.
+........
+"""
+
 TINY = dict(kind="maze", size=16, maps=6, envs=16, batch=32, buffer=4096, warmup=64, hidden=32, target_every=50)
 
 
@@ -92,23 +101,34 @@ def test_bank_step_is_the_project_dynamics_for_a_lone_agent():
 def test_same_seed_same_network_other_seed_other_network():
     cfg = T.TransferConfig(steps=120, seed=3, **TINY)
     bank = T.bank(cfg.kind, cfg.size, cfg.train_seeds())
-    a = T.train(cfg, maps=bank).state_dict()
+    first = T.train(cfg, maps=bank)
+    assert first.info["updates"] > 50
+    a = first.state_dict()
     b = T.train(cfg, maps=bank).state_dict()
     c = T.train(T.TransferConfig(steps=120, seed=4, **TINY), maps=bank).state_dict()
-    assert T.train(cfg, maps=bank).info["updates"] > 50
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not all(torch.equal(a[k], c[k]) for k in a)
 
 
-def test_prelearned_greedy_beats_random_and_the_loss_falls():
-    cfg = T.TransferConfig(steps=700, seed=0, lr=2e-3, eps_frac=0.5, **TINY)
-    pre = T.train(cfg)
-    seeds = cfg.train_seeds()
-    greedy = T.evaluate_single(pre, cfg.kind, cfg.size, seeds, n_agents=4)
-    rand = T.evaluate_single(None, cfg.kind, cfg.size, seeds, n_agents=4, seed=0)
-    assert greedy["success"] > rand["success"] + 0.2, (greedy, rand)
-    assert greedy["path_ratio"] < rand["path_ratio"]
-    assert pre.info["loss_last"] < pre.info["loss_first"]
+def test_prelearning_lowers_the_loss_and_picks_closer_moves_than_chance():
+    m = mapf.map_from_grid(OPEN, name="open")
+    bank = T.MapBank([m])
+    cfg = T.TransferConfig(steps=800, envs=16, batch=32, hidden=32, target_every=25, lr=3e-3, eps_frac=0.5,
+                           buffer=4096, warmup=64, maps=1)
+    pre = T.train(cfg, maps=bank)
+    assert pre.info["loss_last"] < 0.5 * pre.info["loss_first"], pre.info
+    f = m.n_free
+    cell, goal = (x.ravel() for x in np.meshgrid(np.arange(f), np.arange(f)))
+    keep = cell != goal
+    cell, goal = cell[keep], goal[keep]
+    z = np.zeros(len(cell), dtype=np.int64)
+    d = bank.distance(z, cell, goal)
+
+    def closer(a):
+        return (bank.distance(z, bank.step(z, cell, a), goal) < d).mean()
+
+    chance = np.mean([closer(np.full(len(cell), a)) for a in range(T.N_ACTIONS)])
+    assert closer(pre.greedy(bank.features(z, cell, goal, cfg.channels))) > chance + 0.05
 
 
 def test_bad_values_are_one_line_errors(capsys):
@@ -135,7 +155,7 @@ def test_training_refuses_held_out_maps():
 def test_command_trains_on_training_maps_and_evaluates_on_disjoint_held_out_maps(tmp_path, capsys):
     out = tmp_path / "t.json"
     assert T.main(["--size", "16", "--maps", "3", "--steps", "40", "--envs", "8", "--batch", "16", "--hidden", "16",
-                   "--eval-maps", "2", "--agents", "2", "--log-every", "0", "--json", str(out)]) == 0
+                   "--eval-maps", "2", "--eval-kinds", "maze", "--agents", "2", "--log-every", "0", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "path/shortest" in printed and "planner" in printed and "wall time" in printed
     r = json.loads(out.read_text())

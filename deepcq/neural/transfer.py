@@ -42,7 +42,18 @@ Same seed, same network: torch's CPU kernels on one thread (``train`` sets it fo
 
 Measured (``python -m deepcq.neural.transfer``; numbers and commands in docs/generalisation.md):
 
-MEASURED_TABLE
+=================================================  ========  ===============  ========
+run (maze 20 x 20, 512 training maps, 1 thread)     train s   single: success  8 agents
+                                                              train / held-out CSR / agent
+=================================================  ========  ===============  ========
+default channels, ``--steps 60000``                  385      0.905 / 0.919    0.023 / 0.541
+default channels, ``--steps 15000``                  106      0.782 / 0.764    0.008 / 0.461
+no distance channel, ``--steps 15000``                97      0.645 / 0.649    0.016 / 0.421
+obstacles and goal only, ``--steps 15000``           124      0.141 / 0.142    0.000 / 0.116
+prioritised planner on the same 8-agent episodes       -            -          0.992 / 0.999
+=================================================  ========  ===============  ========
+
+Successful single-agent paths are shortest paths (1.000-1.010 x).
 
 ``python -m deepcq.neural.transfer --maps 512 --steps N --eval-maps 128 --json PATH`` trains, runs
 the evaluations of :func:`evaluate_single` and :func:`evaluate_multi` and prints the table.
@@ -305,8 +316,8 @@ def train(cfg: TransferConfig, log_every: int = 0, out=None, maps: MapBank | Non
     t_build = time.perf_counter()
     seeds = cfg.train_seeds()
     maps = maps if maps is not None else bank(cfg.kind, cfg.size, seeds, cfg.radius, cfg.density)
-    if any(m.split != "train" for m in maps.maps):
-        raise ValueError("transfer: prelearning takes training maps only (mapf.map_seeds('train', ...))")
+    if any(m.split == "held_out" for m in maps.maps):
+        raise ValueError("transfer: prelearning takes training maps only (mapf.map_seeds('train', ...) or hand-made)")
     build_s = time.perf_counter() - t_build
     with _threads(1):
         torch.manual_seed(cfg.seed)

@@ -21,11 +21,12 @@ distance ``d``, which no relative channel shows).  Hence a fourth channel of our
 ablation in docs/generalisation.md measures the three sets at one budget.
 
 Learner: double DQN (the online network picks the next action, the target network values it,
-hard-synced every ``target_every`` updates) with a Huber loss and Adam, 1-step targets.  Double
-DQN because the max over four noisy estimates otherwise overestimates, and every wall bump looks
-alike from inside; 1-step because, with the cost-to-go channel, each state's best move is visible
-in the window and nothing needs to propagate far; n-step returns would also carry the exploration
-policy's detours into the targets.  Episodes are batched: ``envs`` environments, each on its own
+hard-synced every ``target_every`` updates) with a Huber loss and Adam, on 4-step returns, gamma 0.9.
+Double DQN because the max over four noisy estimates otherwise overestimates, and every wall bump
+looks alike from inside.  n-step and the short horizon because 1-step targets carry the goal's value
+back one cell per target sync: with gamma 0.95 and 8-step returns, 10,000 steps gave greedy success 0.06
+on 32 held-out mazes, with gamma 0.9 and 4-step returns 0.42 (the exploration detours n-step carries
+into the targets cost less than the slow propagation).  Episodes are batched: ``envs`` environments, each on its own
 training map, stepped together with numpy (:class:`MapBank`), so torch sees one forward of ``envs``
 rows per step and one minibatch update per step.  The replay buffer stores (map, cell, goal,
 action, reward, next cell, terminal) as integers and the windows are rebuilt from them on sampling,
@@ -650,7 +651,7 @@ def main(argv=None) -> int:
                              "path length against the shortest path, and all agents at once (no coordination) "
                              "beside the prioritised planner. Prints the table; writes only the JSON that --json "
                              f"names (default {DEFAULT_JSON}) and the weights if --save names a file. Takes about "
-                             "10 minutes at the defaults (training ~9 min on one core, evaluation ~1 min).")
+                             "7 minutes at the defaults (measured: training 385 s on one shared core, evaluation 30 s).")
     ap.add_argument("--kind", default=d.kind, choices=mapf.KINDS, help="training map kind [%(default)s]")
     ap.add_argument("--size", type=_positive("--size", mapf.MIN_SIZE), default=d.size, help="map side [%(default)s]")
     ap.add_argument("--maps", type=_positive("--maps"), default=d.maps, help="training maps [%(default)s]")

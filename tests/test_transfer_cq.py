@@ -106,6 +106,9 @@ def test_head_on_corridor_opens_its_signature_and_it_is_matched_on_another_map()
     assert set(np.flatnonzero(cq.opened)) == expect
     assert set(cq.cause[list(expect)]) == {C.BY_COLLISION}
     assert res["collisions"] >= 2 * 5 and res["matched_steps"] > 0
+    # nothing open: pushing into each other until the cap, on one cell each: both stalled, no finished agent near
+    alone = _head_on(C.TransferCQ(dataclasses_replace(cfg, max_steps=20), _qk()), mb, 0, learn=False)
+    assert alone["stalled"].all() and not alone["by_finished"].any() and alone["collisions"] == 2 * 20
     # the windows must fill first: 4 steps are one too few, 5 open it
     for steps, opens in ((4, False), (5, True)):
         early = C.TransferCQ(dataclasses_replace(cfg, max_steps=steps), _qk())

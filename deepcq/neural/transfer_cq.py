@@ -7,10 +7,11 @@ carries over to places and maps never seen.
 
 Signature (:func:`signature`).  The thesis's detector keys its windows on enumerable states:
 stage 1 on ``(s_k, a)``, stage 2 on ``(s_k, a, s_l)``, pairs on ``(s_k, s_l)``, with ``s`` a cell of
-one maze.  On this family those keys never repeat across maps.  A pair of cells within 2 moves
-(the most a collision needs) is about 200 cells x 12 neighbours per map: about 1.2 M keys over the
-512 training maps, and every key of a held-out map is new.  Here the state is replaced by what
-an agent sees around itself:
+one maze.  On this family those keys never repeat across maps.  The 20 x 20 training mazes have
+264 free cells on average and 2,007 ordered pairs of cells within 2 moves (the most a collision
+needs) each: 1.03 M pair keys over the 512 training maps (4.1 M stage-2 keys with the action), and
+the 250 k of the 128 held-out maps are all new.  Here the state is replaced by what an agent sees
+around itself:
 
 * the 3 x 3 obstacle pattern around agent ``k`` (8 neighbour bits; 98 of the 256 patterns occur on
   the 512 training mazes, and the 128 held-out mazes show the same 98 and no other: measured by
@@ -67,8 +68,24 @@ nothing open, the loop acts exactly as independent greedy ``Q_k`` (tested agains
 :func:`deepcq.neural.transfer.run_multi`).  Same seed, same result: one torch thread,
 ``torch.manual_seed`` and one numpy Generator.
 
-``python -m deepcq.neural.transfer_cq --qk outputs/transfer/main.pt --json PATH`` trains and prints
-the table.  Its measured figures are in docs/generalisation.md, "Coordination that transfers".
+Measured (``python -m deepcq.neural.transfer_cq --qk outputs/transfer/main.pt --episodes 1000
+--eval-agents 8 16 --json PATH``, ``Q_k`` of ``python -m deepcq.neural.transfer``'s main run; 1000
+training episodes of 8 agents, 277 s on one shared core; 644 signatures open; 128 held-out 20 x 20
+mazes, one episode each, cap 128; CSR / per-agent success / collisions per episode):
+
+=========================================  ====================  ====================
+policy                                      8 agents              16 agents
+=========================================  ====================  ====================
+CQ frozen, greedy                           0.125 / 0.661 / 12    0.016 / 0.560 / 75
+CQ frozen, epsilon 0.1 on matched steps     0.289 / 0.794 / 11    0.047 / 0.697 / 44
+control: ``Q_k``, same signatures, eps 0.1  0.227 / 0.759 / 192   0.023 / 0.611 / 706
+independent greedy ``Q_k``                  0.023 / 0.541 / 376   0.000 / 0.336 / 1176
+prioritised planner                         0.992 / 0.999 / 0     1.000 / 1.000 / 0
+=========================================  ====================  ====================
+
+The learnt head cuts the collisions (376 to 12 per episode with 8 agents, 1,176 to 75 with 16);
+with epsilon on matched steps it gains 6 CSR points over the control, which shows what that
+exploration alone does; the greedy frozen policy stalls (docs/generalisation.md, "Coordination that transfers").
 """
 
 from __future__ import annotations
@@ -102,6 +119,7 @@ for _i, (_dy, _dx) in enumerate(OFFSETS):
 CROP = 2  # the head's obstacle and agent crops: 5 x 5
 N_FEATURES = N_OFFSETS + 2 * N_ACTIONS + 3 + 1 + 2 * (2 * CROP + 1) ** 2  # 74
 DEFAULT_JSON = "outputs/transfer/transfer_cq.json"
+STALL_STEPS = 16
 # how a signature was opened
 BY_COLLISION, BY_WAITING, BY_DEADLOCK = 1, 2, 3
 
@@ -133,7 +151,7 @@ class CQConfig:
     size: int = 20
     maps: int = 512  # training maps, seeds 0 .. maps-1
     n_agents: int = 8
-    episodes: int = 1500  # training episodes (each: a new training map, starts and goals)
+    episodes: int = 1000  # training episodes (each: a new training map, starts and goals)
     window: int = 20  # W, the detector's windows
     p_th: float = 0.01
     effect: float = 0.5  # least |mean| of a significant window (half a move)
@@ -351,8 +369,10 @@ def run_episode(cq: TransferCQ, maps: transfer.MapBank, patterns: np.ndarray, ma
                 rng: np.random.Generator, learn: bool, episode: int = 0, epsilon: float | None = None) -> dict:
     """One episode of the multi-agent phase on ``maps.maps[map_id]``.  ``learn``: detect, open, store
     and update; otherwise the open signatures and the head act frozen.  ``epsilon`` (on matched steps
-    only; default ``cfg.epsilon`` when learning, else 0).  Returns each agent's arrival step (-1: never), collisions, matched steps and the
-    signatures matched."""
+    only; default ``cfg.epsilon`` when learning, else 0).  Returns each agent's arrival step (-1:
+    never), collisions, matched steps, the signatures matched, and for the agents never home whether
+    they ended stalled (at most 2 cells over the last :data:`STALL_STEPS` steps: waiting or
+    oscillating) and whether a finished agent stood within 2 moves at the end (goals held, rule 7)."""
     cfg, qk_net = cq.cfg, cq.qk.net
     m = maps.maps[map_id]
     game = mapf.episode_game(m, placement, max_steps=cfg.max_steps)
@@ -381,6 +401,7 @@ def run_episode(cq: TransferCQ, maps: transfer.MapBank, patterns: np.ndarray, ma
 
     cur = situation(pos)
     prev_pos, prev_match = None, np.zeros((n, n), bool)
+    trail = np.tile(pos, (STALL_STEPS, 1))  # the last STALL_STEPS joint positions, for the stall diagnosis
     collisions = matched_steps = acted_steps = 0
     used = set()
     for t in range(1, game.max_steps + 1):
@@ -433,11 +454,16 @@ def run_episode(cq: TransferCQ, maps: transfer.MapBank, patterns: np.ndarray, ma
             if cq.steps % cfg.update_every == 0:
                 cq.update(rng)
         prev_pos, prev_match = cur["pos"], match
+        trail[t % STALL_STEPS] = pos
         cur = nxt
         if done:
             break
+    home = arrival >= 0
+    stalled = ~home & (np.array([len(np.unique(trail[:, k])) for k in range(n)]) <= 2)
+    off = offset_ids(maps.rc[gbase + pos])
+    by_finished = ~home & ((off >= 0) & (pos == goals)[None, :]).any(1)
     return {"arrival": arrival, "collisions": collisions, "matched_steps": matched_steps, "acted_steps": acted_steps,
-            "signatures": used}
+            "signatures": used, "stalled": stalled, "by_finished": by_finished}
 
 
 # ---------------------------------------------------------------- training and evaluation
@@ -498,7 +524,7 @@ def evaluate(cq: TransferCQ, kind: str, size: int, seeds, n_agents: int, episode
     patterns = pattern_ids(mb)
     rng = np.random.default_rng([cq.cfg.seed, 271])
     rows, used = [], set()
-    matched = acted = 0
+    matched = acted = failed = stalled = by_finished = 0
     t0 = time.perf_counter()
     with transfer._threads(1):
         for i, pl in enumerate(placements):
@@ -508,13 +534,17 @@ def evaluate(cq: TransferCQ, kind: str, size: int, seeds, n_agents: int, episode
             soc = int(np.where(home, res["arrival"], cq.cfg.max_steps).sum())
             rows.append({"csr": float(home.all()), "agent_success": float(home.mean()), "soc_ratio": soc / lower,
                          "collisions": res["collisions"]})
+            failed += int((res["arrival"] < 0).sum())
+            stalled += int(res["stalled"].sum())
+            by_finished += int(res["by_finished"].sum())
             matched += res["matched_steps"]
             acted += res["acted_steps"]
             used |= res["signatures"]
     out = transfer._summary(rows)
     out.update(collisions=float(np.mean([r["collisions"] for r in rows])), matched_share=matched / max(1, acted),
                signatures_matched=len(used), wall_s=time.perf_counter() - t0,
-               held_out_patterns=int(len(np.unique(patterns))))
+               held_out_patterns=int(len(np.unique(patterns))), agents_failed=failed,
+               failed_stalled=stalled / max(1, failed), failed_by_finished=by_finished / max(1, failed))
     return out
 
 
@@ -540,7 +570,9 @@ def load_qk(path: str | Path) -> transfer.Prelearned:
 def study(cfg: CQConfig, qk: transfer.Prelearned, eval_maps: int = 128, eval_agents=(8,), episode_seed: int = 0,
           log_every: int = 0, out=None) -> dict:
     """Train on the training maps, then on ``eval_maps`` held-out maps per number of agents: the
-    frozen CQ phase, independent greedy ``Q_k`` and the planner, on the same episodes."""
+    frozen CQ phase (greedy, and epsilon-random on matched steps as it learnt), the control (the same
+    signatures open with an untrained head, i.e. ``Q_k`` plus epsilon on those steps: what the
+    exploration alone does), independent greedy ``Q_k`` and the planner, on the same episodes."""
     eval_maps = _int("eval_maps", eval_maps, 1, mapf.HELD_OUT_START)
     for a in eval_agents:
         _int("eval agents", a, mapf.MIN_AGENTS, mapf.MAX_AGENTS)
@@ -551,11 +583,18 @@ def study(cfg: CQConfig, qk: transfer.Prelearned, eval_maps: int = 128, eval_age
     build_s = time.perf_counter() - t0
     train_patterns = np.unique(pattern_ids(maps))
     cq = train(cfg, qk, maps, log_every, out)
+    control = TransferCQ(cfg, qk)  # the same signatures open, the head untrained (= Q_k): the noise alone
+    control.opened[:] = cq.opened
+    empty = TransferCQ(cfg, qk)  # nothing open: independent greedy Q_k, for its stall diagnosis
     rows = []
     for n in eval_agents:
-        row = {"n_agents": n, "cq": evaluate(cq, cfg.kind, cfg.size, held, n, episode_seed)}
+        row = {"n_agents": n, "cq": evaluate(cq, cfg.kind, cfg.size, held, n, episode_seed),
+               "cq_eps": evaluate(cq, cfg.kind, cfg.size, held, n, episode_seed, epsilon=cfg.epsilon),
+               "control": evaluate(control, cfg.kind, cfg.size, held, n, episode_seed, epsilon=cfg.epsilon)}
         base = transfer.evaluate_multi(qk, cfg.kind, cfg.size, held, n, episode_seed)
         row["independent"] = dict(base["net"], wall_s=base["net_s"])
+        alone = evaluate(empty, cfg.kind, cfg.size, held, n, episode_seed)  # nothing open: the same policy (tested)
+        row["independent"].update({k: alone[k] for k in ("agents_failed", "failed_stalled", "failed_by_finished")})
         row["planner"] = dict(base["planner"], wall_s=base["planner_s"])
         rows.append(row)
     return {"config": dataclasses.asdict(cfg), "qk": {**dataclasses.asdict(qk.config), "channels": list(qk.config.channels),
@@ -577,18 +616,25 @@ def table(result: dict) -> list[str]:
              f"possible ({result['train_patterns']} patterns x {N_OFFSETS} offsets)",
              "", f"held-out {cfg['kind']} maps {result['held_out_maps'][0]}..{result['held_out_maps'][1]}, one episode each, "
              f"cap {cfg['max_steps']}:",
-             f"{'agents':>6} {'who':22} {'CSR':>6} {'agent':>6} {'SoC/LB':>7} {'solved':>7} {'coll/ep':>8} "
-             f"{'matched':>8} {'sigs':>5} {'wall s':>7}"]
+             f"{'agents':>6} {'who':28} {'CSR':>6} {'agent':>6} {'SoC/LB':>7} {'solved':>7} {'coll/ep':>8} "
+             f"{'matched':>8} {'sigs':>5} {'stalled':>8} {'by fin.':>8} {'wall s':>7}"]
+    legend = ("matched: share of agent steps acted on an open signature; sigs: signatures matched; of the agents "
+              f"never home, stalled: on at most 2 cells over the last {STALL_STEPS} steps, by fin.: a finished agent "
+              "within 2 moves at the end")
     for row in result["eval"]:
-        for who, key in (("CQ (signatures, frozen)", "cq"), ("independent greedy Q_k", "independent"),
+        eps = cfg["epsilon"]
+        for who, key in (("CQ frozen, greedy", "cq"), (f"CQ frozen, eps {eps:g} matched", "cq_eps"),
+                         (f"control: Q_k, eps {eps:g} matched", "control"), ("independent greedy Q_k", "independent"),
                          ("prioritised planner", "planner")):
             s = row[key]
-            coll = f"{s['collisions']:>8.1f}" if "collisions" in s else f"{'0':>8}"
+            coll = f"{s['collisions']:>8.1f}" if "collisions" in s else f"{'-':>8}"
             matched = f"{s['matched_share']:>8.3f}" if "matched_share" in s else f"{'-':>8}"
             sigs = f"{s['signatures_matched']:>5}" if "signatures_matched" in s else f"{'-':>5}"
-            lines.append(f"{row['n_agents']:>6} {who:22} {s['csr']:>6.3f} {s['agent_success']:>6.3f} {s['soc_ratio']:>7.3f} "
-                         f"{s['soc_ratio_solved']:>7.3f} {coll} {matched} {sigs} {s['wall_s']:>7.1f}")
-    return lines
+            stall = (f"{s['failed_stalled']:>8.3f} {s['failed_by_finished']:>8.3f}" if "failed_stalled" in s
+                     else f"{'-':>8} {'-':>8}")
+            lines.append(f"{row['n_agents']:>6} {who:28} {s['csr']:>6.3f} {s['agent_success']:>6.3f} {s['soc_ratio']:>7.3f} "
+                         f"{s['soc_ratio_solved']:>7.3f} {coll} {matched} {sigs} {stall} {s['wall_s']:>7.1f}")
+    return lines + [legend]
 
 
 def main(argv=None) -> int:

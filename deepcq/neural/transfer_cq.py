@@ -70,7 +70,7 @@ nothing open, the loop acts exactly as independent greedy ``Q_k`` (tested agains
 
 Measured (``python -m deepcq.neural.transfer_cq --qk outputs/transfer/main.pt --episodes 1000
 --eval-agents 8 16 --json PATH``, ``Q_k`` of ``python -m deepcq.neural.transfer``'s main run; 1000
-training episodes of 8 agents, 277 s on one shared core; 644 signatures open; 128 held-out 20 x 20
+training episodes of 8 agents, 270 s on one shared core; 644 signatures open; 128 held-out 20 x 20
 mazes, one episode each, cap 128; CSR / per-agent success / collisions per episode):
 
 =========================================  ====================  ====================
@@ -80,12 +80,15 @@ CQ frozen, greedy                           0.125 / 0.661 / 12    0.016 / 0.560 
 CQ frozen, epsilon 0.1 on matched steps     0.289 / 0.794 / 11    0.047 / 0.697 / 44
 control: ``Q_k``, same signatures, eps 0.1  0.227 / 0.759 / 192   0.023 / 0.611 / 706
 independent greedy ``Q_k``                  0.023 / 0.541 / 376   0.000 / 0.336 / 1176
-prioritised planner                         0.992 / 0.999 / 0     1.000 / 1.000 / 0
+prioritised planner                         0.992 / 0.999 / -     1.000 / 1.000 / -
 =========================================  ====================  ====================
 
-The learnt head cuts the collisions (376 to 12 per episode with 8 agents, 1,176 to 75 with 16);
-with epsilon on matched steps it gains 6 CSR points over the control, which shows what that
-exploration alone does; the greedy frozen policy stalls (docs/generalisation.md, "Coordination that transfers").
+The learnt head cuts the collisions, from 376 to 12 per episode with 8 agents and from 1,176 to 75
+with 16.  Most of the CSR gain over the independent baseline comes from the exploration on matched
+steps: the control, with the same exploration and no learning, reaches 0.227.  The learnt head adds
+6 CSR points over it.  The greedy frozen policy stalls: 96 % of its failing agents end on at most
+2 cells.  Without P or without BD, the epsilon row falls to 0.21 and 0.20 CSR.  Details:
+docs/generalisation.md, "Coordination that transfers".
 """
 
 from __future__ import annotations
@@ -176,8 +179,8 @@ class CQConfig:
         _int("n_agents", self.n_agents, mapf.MIN_AGENTS, mapf.MAX_AGENTS)
         _int("episodes", self.episodes, 0)
         _int("window", self.window, 2)
-        _float("p_th", self.p_th, 0.0, 1.0, lo_open=True)
-        if self.p_th == 1.0:
+        ok = isinstance(self.p_th, (int, float)) and not isinstance(self.p_th, bool) and 0.0 < self.p_th < 1.0
+        if not ok:
             raise _err(f"p_th must be a number in (0, 1), got {self.p_th!r}")
         _float("effect", self.effect, 0.0, 10.0)
         _float("epsilon", self.epsilon, 0.0, 1.0)
@@ -646,7 +649,9 @@ def main(argv=None) -> int:
                     "is matched at the next: trained on training maps with new starts and goals every episode, then "
                     "run frozen on held-out maps beside independent greedy Q_k and the prioritised planner on the "
                     "same episodes. Prints the table; writes only the JSON that --json names "
-                    f"(default {DEFAULT_JSON}). One torch thread.")
+                    f"(default {DEFAULT_JSON}). One torch thread. With --qk at the defaults it takes about 6 minutes "
+                    "(measured on one shared core: training 250-290 s, evaluation 1 min; 7 min with --eval-agents 8 16); "
+                    "without --qk, add the Q_k training (--qk-steps 15000: about 2 minutes).")
     ap.add_argument("--qk", default=None,
                     help="Q_k checkpoint written by python -m deepcq.neural.transfer --save PATH; without it a small "
                          "Q_k is trained first (--qk-steps)")
@@ -684,6 +689,8 @@ def main(argv=None) -> int:
         cfg = CQConfig(size=args.size, maps=args.maps, n_agents=args.agents, episodes=args.episodes,
                        window=args.window, p_th=args.p_th, epsilon=args.epsilon, lr=args.lr, hidden=args.hidden,
                        break_deadlock=not args.no_bd, pessimistic=not args.no_p, seed=args.seed)
+        for a in args.eval_agents:  # before any training
+            _int("--eval-agents", a, mapf.MIN_AGENTS, mapf.MAX_AGENTS)
         t0 = time.perf_counter()
         if args.qk:
             qk = load_qk(args.qk)

@@ -179,7 +179,7 @@ def test_checkpoint_every_is_checked_in_one_line():
 
 
 KILLED = {  # a long tabular trial, a batch of two mlp trials, a batch of two qmix trials
-    "tabular-gpcq": ("method=gpcq", "env=cit", "trials=1", "episodes=8000", "prelearn.episodes=300"),
+    "tabular-gpcq": ("method=gpcq", "env=cit", "trials=1", "episodes=40000", "prelearn.episodes=300"),
     "mlp-gpcq": ("method=gpcq", "backend=mlp", "env=tunnel_to_goal", "trials=2", "episodes=150",
                  "prelearn.episodes=200", "max_steps=200"),
     "mlp-qmix": ("method=qmix", "backend=mlp", "env=tunnel_to_goal", "trials=2", "episodes=40", "max_steps=200",

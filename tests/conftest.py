@@ -35,6 +35,16 @@ if threading.current_thread() is threading.main_thread():
 
 PACKAGE = Path(__file__).resolve().parents[1] / "deepcq"
 CONFIGS = PACKAGE.parent / "configs"
+#: a hand-made 7 x 9 map of the mapf family (obstacles '#'; the free cells form one component)
+HAND_GRID = """
+.........
+.###.###.
+.#.....#.
+.#.###.#.
+...#.#...
+.###.###.
+.........
+"""
 
 
 @pytest.fixture

@@ -8,20 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import HAND_GRID as GRID  # the hand-made 7 x 9 map both mapf-family test files use
 from deepcq.envs import mapf
 from deepcq.envs.dynamics import joint_step_into
 from deepcq.neural import transfer as T
-
-# 7 x 9, obstacles '#'; the free cells form one component
-GRID = """
-.........
-.###.###.
-.#.....#.
-.#.###.#.
-...#.#...
-.###.###.
-.........
-"""
 
 OPEN = """
 ........

@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch import nn
 
+from conftest import HAND_GRID as GRID  # the hand-made 7 x 9 map both mapf-family test files use
 from deepcq.envs import mapf
 from deepcq.neural import transfer as T
 from deepcq.neural import transfer_cq as C
@@ -32,15 +33,6 @@ OTHER = """
 ..........
 """
 
-GRID = """
-.........
-.###.###.
-.#.....#.
-.#.###.#.
-...#.#...
-.###.###.
-.........
-"""
 
 HORIZONTAL = 0b11100111  # obstacles above and below, free left and right (bits: row-major, centre left out)
 

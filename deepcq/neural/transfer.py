@@ -68,12 +68,12 @@ import dataclasses
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from deepcq import io as dio
 from deepcq.envs import mapf
 from deepcq.envs.dynamics import joint_step_into
 
@@ -694,19 +694,21 @@ def main(argv=None) -> int:
     except ValueError as exc:
         ap.exit(2, f"{ap.prog}: error: {exc}\n")
     pre = result.pop("prelearned")
-    cmd = "python -m deepcq.neural.transfer " + " ".join(sys.argv[1:] if argv is None else argv)
-    result["command"] = cmd.strip()
-    print("\n".join(table(result)))
-    print(f"\nwall time {result['wall_s']:.0f} s (training {result['train']['train_s']:.0f} s)")
-    path = Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=1, default=float) + "\n")
-    print(f"wrote {path}")
+    report_run(result, "python -m deepcq.neural.transfer", argv, table, args.json)
     if args.save:
-        Path(args.save).parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"config": result["config"], "state_dict": pre.state_dict()}, args.save)
+        dio.torch_save(args.save, {"config": result["config"], "state_dict": pre.state_dict()})
         print(f"wrote {args.save}")
     return 0
+
+
+def report_run(result: dict, prog: str, argv, rows, json_path) -> None:
+    """The end of a study command: its command line into ``result``, the table ``rows(result)`` and the
+    wall time printed, the record written (atomically) to ``json_path``."""
+    result["command"] = " ".join([prog, *(sys.argv[1:] if argv is None else argv)])
+    print("\n".join(rows(result)))
+    print(f"\nwall time {result['wall_s']:.0f} s (training {result['train']['train_s']:.0f} s)")
+    dio.write_text(json_path, json.dumps(result, indent=1, default=float) + "\n")
+    print(f"wrote {json_path}")
 
 
 if __name__ == "__main__":

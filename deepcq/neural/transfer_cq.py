@@ -93,9 +93,7 @@ docs/generalisation.md, "Coordination that transfers".
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -705,14 +703,7 @@ def main(argv=None) -> int:
     except ValueError as exc:
         ap.exit(2, f"{ap.prog}: error: {exc}\n")
     result.pop("learner")
-    cmd = "python -m deepcq.neural.transfer_cq " + " ".join(sys.argv[1:] if argv is None else argv)
-    result["command"] = cmd.strip()
-    print("\n".join(table(result)))
-    print(f"\nwall time {result['wall_s']:.0f} s (training {result['train']['train_s']:.0f} s)")
-    path = Path(args.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=1, default=float) + "\n")
-    print(f"wrote {path}")
+    transfer.report_run(result, "python -m deepcq.neural.transfer_cq", argv, table, args.json)
     return 0
 
 

@@ -12,7 +12,6 @@ import re
 import shutil
 from pathlib import Path
 
-
 from deepcq import io as dio
 from deepcq.envs.game import hash_game
 

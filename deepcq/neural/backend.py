@@ -116,6 +116,8 @@ def build_batch(game: Game, method: Method, params: Params, seeds: list[int], co
         nets = [prelearned_nets(game, params, config, s, p)
                 for s, p in zip(seeds, pres if len(pres) == len(seeds) else pres * len(seeds))]
     device = setup_torch(config, seeds[0])
+    if config.engine == "compiled":  # the training step in numba (deepcq.neural.compiled_cq)
+        from deepcq.neural.compiled_cq import CompiledCQ as BatchedCQ
     return BatchedCQ(game, method, params, config, pres, nets, seeds, device), nets
 
 

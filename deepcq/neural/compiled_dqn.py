@@ -58,11 +58,28 @@ def _slope(z, act):
 
 @njit(cache=True, inline="always")
 def _layer(w, sizes, offs, layer):
-    """Weight ``[in, out]`` and bias of ``layer`` of the flat network ``w`` (views)."""
+    """Weight ``[in, out]`` and bias of ``layer`` of the flat network ``w`` (views).  ``offs``: each layer's
+    weight offset (its bias right after it: one network's layout), or those then each layer's bias
+    offset (one network of a :class:`~deepcq.neural.stacked.Stacked` buffer, :func:`stacked_offsets`)."""
     n_in, n_out = sizes[layer + 1], sizes[layer + 2]
+    L = sizes.shape[0] - 2
     wo = offs[layer]
-    bo = wo + n_in * n_out
-    return w[wo:bo].reshape(n_in, n_out), w[bo:bo + n_out]
+    bo = offs[L + layer] if offs.shape[0] > L else wo + n_in * n_out
+    return w[wo:wo + n_in * n_out].reshape(n_in, n_out), w[bo:bo + n_out]
+
+
+@njit(cache=True)
+def stacked_offsets(sizes, g, offs):
+    """``offs[:L]`` := network ``g``'s weight offsets and ``offs[L:]`` its bias offsets in a stacked buffer of
+    layer sizes ``sizes`` (``[G, in, h1, ..., out]``, layer-major as :class:`~deepcq.neural.stacked.Stacked`)."""
+    G = sizes[0]
+    L = sizes.shape[0] - 2
+    base = 0
+    for layer in range(L):
+        n_in, n_out = sizes[layer + 1], sizes[layer + 2]
+        offs[layer] = base + g * n_in * n_out
+        offs[L + layer] = base + G * n_in * n_out + g * n_out
+        base += G * (n_in * n_out + n_out)
 
 
 @njit(cache=True, inline="always")
@@ -77,24 +94,37 @@ def _forward(w, sizes, offs, act, onehot, feats, states, x, z, h):
     into ``z`` and activations into ``h`` (a scratch row per layer, see :func:`_block`); ``x``: the
     gathered features of dense inputs.  Returns the output block ``[M, 4]`` of action values."""
     M = states.shape[0]
+    n_in, n_out = sizes[1], sizes[2]
+    W, b = _layer(w, sizes, offs, 0)
+    out = _block(z, 0, M, n_out)
+    if onehot:
+        for m in range(M):
+            row = states[m]
+            for j in range(n_out):
+                out[m, j] = b[j] + W[row, j]
+    else:
+        for m in range(M):
+            for i in range(n_in):
+                x[m, i] = feats[states[m], i]
+        np.dot(x[:M], W, out)
+        for m in range(M):
+            for j in range(n_out):
+                out[m, j] += b[j]
+    return _upper_forward(w, sizes, offs, act, M, z, h)
+
+
+@njit(cache=True)
+def _upper_forward(w, sizes, offs, act, M, z, h):
+    """The layers after the first, whose pre-activation ``z[0]`` holds for ``M`` rows (activations into
+    ``h``, pre-activations into ``z``); returns the output block ``[M, 4]``.  Shared with the first
+    layers of other inputs (the augmented trunk's two one-hot blocks, :mod:`deepcq.neural.compiled_cq`)."""
     L = sizes.shape[0] - 2
     for layer in range(L):
         n_in, n_out = sizes[layer + 1], sizes[layer + 2]
-        W, b = _layer(w, sizes, offs, layer)
         out = _block(z, layer, M, n_out)
-        if layer == 0 and onehot:
-            for m in range(M):
-                row = states[m]
-                for j in range(n_out):
-                    out[m, j] = b[j] + W[row, j]
-        else:
-            if layer == 0:
-                for m in range(M):
-                    for i in range(n_in):
-                        x[m, i] = feats[states[m], i]
-                np.dot(x[:M], W, out)
-            else:
-                np.dot(_block(h, layer - 1, M, n_in), W, out)
+        if layer > 0:
+            W, b = _layer(w, sizes, offs, layer)
+            np.dot(_block(h, layer - 1, M, n_in), W, out)
             for m in range(M):
                 for j in range(n_out):
                     out[m, j] += b[j]
@@ -111,9 +141,29 @@ def _backward(w, sizes, offs, act, onehot, states, x, z, h, d, grad):
     """``grad`` := the gradient of ``sum(d * Q(states))`` (``d[L - 1]``: the output block ``[M, 4]``, zero
     but at the taken actions; ``d`` a scratch row per layer), after :func:`_forward` at ``states``."""
     M = states.shape[0]
+    delta = _upper_backward(w, sizes, offs, act, M, z, h, d, grad)
+    gW, _ = _layer(grad, sizes, offs, 0)
+    if onehot:
+        for m in range(M):
+            row = states[m]
+            for j in range(sizes[2]):
+                gW[row, j] += delta[m, j]
+    else:
+        np.dot(x[:M].T, delta, gW)
+
+
+@njit(cache=True)
+def _upper_backward(w, sizes, offs, act, M, z, h, d, grad):
+    """Zero the network's blocks of ``grad``, then every gradient but the first layer's weights (which
+    depend on how the input is encoded); returns the first layer's delta ``[M, h1]``."""
     L = sizes.shape[0] - 2
-    for i in range(grad.shape[0]):
-        grad[i] = np.float32(0.0)
+    for layer in range(L):
+        gW, gb = _layer(grad, sizes, offs, layer)
+        for i in range(gW.shape[0]):
+            for j in range(gW.shape[1]):
+                gW[i, j] = np.float32(0.0)
+        for j in range(gb.shape[0]):
+            gb[j] = np.float32(0.0)
     for layer in range(L - 1, -1, -1):
         n_in, n_out = sizes[layer + 1], sizes[layer + 2]
         W, _ = _layer(w, sizes, offs, layer)
@@ -123,14 +173,7 @@ def _backward(w, sizes, offs, act, onehot, states, x, z, h, d, grad):
             for j in range(n_out):
                 gb[j] += delta[m, j]
         if layer == 0:
-            if onehot:
-                for m in range(M):
-                    row = states[m]
-                    for j in range(n_out):
-                        gW[row, j] += delta[m, j]
-            else:
-                np.dot(x[:M].T, delta, gW)
-            return
+            return delta
         np.dot(_block(h, layer - 1, M, n_in).T, delta, gW)
         back = _block(d, layer - 1, M, n_in)
         np.dot(delta, W.T, back)
@@ -138,6 +181,7 @@ def _backward(w, sizes, offs, act, onehot, states, x, z, h, d, grad):
         for m in range(M):
             for i in range(n_in):
                 back[m, i] *= _slope(zp[m, i], act)
+    return _block(d, 0, M, sizes[2])
 
 
 @njit(cache=True)
@@ -154,6 +198,21 @@ def _tabulate(w, sizes, offs, act, onehot, feats, x, z, h, table):
         for i in range(k):
             for a in range(4):
                 table[s0 + i, a] = q[i, a]
+
+
+@njit(cache=True)
+def adam(w, m, v, grad, step, lr, b1, b2, eps):
+    """Adam's step ``step`` (counted from 1) on every element of ``w``, torch's update rule (bias
+    corrections folded into the step size and the denominator, as its single-tensor path)."""
+    step_size = np.float32(lr / (1.0 - b1**step))
+    bc2_sqrt = np.float32(math.sqrt(1.0 - b2**step))
+    f1, f2, e = np.float32(1.0 - b1), np.float32(1.0 - b2), np.float32(eps)
+    g1, g2 = np.float32(b1), np.float32(b2)
+    for i in range(w.shape[0]):
+        gi = grad[i]
+        m[i] = g1 * m[i] + f1 * gi
+        v[i] = g2 * v[i] + f2 * gi * gi
+        w[i] -= step_size * m[i] / (np.float32(math.sqrt(v[i])) / bc2_sqrt + e)
 
 
 @njit(cache=True)
@@ -194,16 +253,7 @@ def _train_step(w, wt, m, v, grad, step, sizes, offs, act, onehot, feats, rep, s
             for i in range(grad.shape[0]):
                 grad[i] *= c
     step += 1
-    b1, b2 = hp[BETA1], hp[BETA2]
-    step_size = np.float32(hp[LR] / (1.0 - b1**step))
-    bc2_sqrt = np.float32(math.sqrt(1.0 - b2**step))
-    f1, f2, eps = np.float32(1.0 - b1), np.float32(1.0 - b2), np.float32(hp[ADAM_EPS])
-    g1, g2 = np.float32(b1), np.float32(b2)
-    for i in range(w.shape[0]):
-        gi = grad[i]
-        m[i] = g1 * m[i] + f1 * gi
-        v[i] = g2 * v[i] + f2 * gi * gi
-        w[i] -= step_size * m[i] / (np.float32(math.sqrt(v[i])) / bc2_sqrt + eps)
+    adam(w, m, v, grad, step, hp[LR], hp[BETA1], hp[BETA2], hp[ADAM_EPS])
     if ip[HARD]:
         if step % ip[TARGET_PERIOD] == 0:
             wt[:] = w

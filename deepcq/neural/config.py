@@ -14,10 +14,13 @@ OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
 PRELEARN_MODES = ("dqn", "fit")
 PRELEARN_ENGINES = ("compiled", "torch")
+#: the CQ family's multi-agent training step: torch (autograd, fused Adam) or compiled (numba,
+#: deepcq.neural.compiled_cq; docs/neural.md "Compiled multi-agent engine")
+ENGINES = ("torch", "compiled")
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``);
 #: ``deep`` (the iql/vdn/qmix settings) never prelearns either
 MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials", "deep",
-                    "tie_tolerance", "offset_td")
+                    "tie_tolerance", "offset_td", "engine")
 #: torchrl's ``distance_loss`` names, which DQNLoss and QMixerLoss take (BenchMARL: l2)
 DEEP_LOSSES = ("l2", "smooth_l1", "l1")
 
@@ -114,6 +117,7 @@ class MLPConfig:
     lazy_cache_above: int = 1024  # torch prelearning: a value cache over more states is filled on demand; baselines: values saved up to this many inputs
     offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
+    engine: str = "torch"  # the CQ family's multi-agent training step: torch, or compiled (numba; one-hot features on the CPU)
     batch_trials: int | None = None  # trials trained together in one process (every method); None = all trials of the run
     device: str = "cpu"  # torch device of the networks
     num_threads: int = 0  # torch.set_num_threads when > 0
@@ -124,7 +128,8 @@ class MLPConfig:
         c = Checks(self, "backend.")
         c.choices((("features", FEATURES), ("activation", ACTIVATIONS), ("loss", LOSSES),
                    ("target_update", TARGET_UPDATES), ("aug_offset", OFFSETS), ("device", DEVICES),
-                   ("prelearn_mode", PRELEARN_MODES), ("prelearn_engine", PRELEARN_ENGINES)))
+                   ("prelearn_mode", PRELEARN_MODES), ("prelearn_engine", PRELEARN_ENGINES),
+                   ("engine", ENGINES)))
         c.hidden()
         c.numbers(("lr", "wu_lr", "offset_lr"), hi=10.0)
         c.numbers(("tau",), hi=1.0)
@@ -142,6 +147,12 @@ class MLPConfig:
         c.numbers(("offset_td",), hi=1.0, lo_open=False)
         c.flags(("zero_head", "deterministic"))
         c.buffer_holds_batch()
+        if self.engine == "compiled":
+            for name, covered in (("device", "cpu"), ("features", "onehot")):
+                if getattr(self, name) != covered:
+                    raise ValueError(f"backend.engine=compiled runs backend.{name}={covered} only, not "
+                                     f"backend.{name}={getattr(self, name)}; allowed with it: {covered} "
+                                     f"(or backend.engine=torch)")
         object.__setattr__(self, "deep", DeepConfig.from_dict(self.deep))
 
     def prelearning_fields(self) -> tuple:

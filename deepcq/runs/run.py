@@ -49,7 +49,8 @@ ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_eve
               "prelearn.stable_checks": 5, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
               "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
               "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
-              "detector": "reward", "detector_effect": 0.5, "detector_radius": 0}
+              "detector": "reward", "detector_effect": 0.5, "detector_radius": 0,
+              "backend.engine": "torch"}
 
 
 ConfigError = rundir.ConfigError

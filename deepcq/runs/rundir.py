@@ -39,7 +39,7 @@ def _free(key: str, keys: tuple[str, ...]) -> bool:
 
 #: settings added after run directories had digests, with the value every earlier run had: left out of the
 #: digest at that value, so an earlier run keeps its directory
-LATER_KEYS = {"prelearn.settle": False, "detector_radius": 0}
+LATER_KEYS = {"prelearn.settle": False, "detector_radius": 0, "backend.engine": "torch"}
 
 
 def result_settings(cfg: dict) -> dict:

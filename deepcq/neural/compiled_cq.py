@@ -1,0 +1,362 @@
+"""The CQ family's multi-agent training step in one compiled call (``backend.engine=compiled``).
+
+:class:`~deepcq.neural.batched.BatchedCQ` acts in numba but trains in torch: a round's training step
+is a few hundred operator calls of microseconds of arithmetic each, for every network of the batch
+at once, so at 50 trials a batch spends its time in dispatch.  :func:`train_round` does the whole of
+``BatchedCQ.train_step`` on the numpy views of the same tensors, network by network: the TD targets
+(hard: the tabulated ``Q_k`` target and ``Q_aug`` target tables; soft: the target networks' forward
+pass plus the target offsets; P: the next pair's row looked up when the transition is replayed),
+the forward and backward pass of the augmented trunk (its one-hot input is two weight rows) and,
+under wU, of ``Q_k`` with its own step size, the offsets' gradient and SparseAdam update row by row,
+gradient-norm clipping per trial (``clip_grad_norm_``'s rule), Adam (torch's defaults and update rule,
+:func:`deepcq.neural.compiled_dqn.adam`) and the target sync (soft lerp, or a hard copy every
+``target_period`` steps with the target tables tabulated anew).
+
+Each network's arithmetic reads only its own trial's arrays (its minibatch, its trial's offsets and
+pair table, its trial's sum of losses for the mean and the clipping norm), so a trial's records do
+not depend on its batch.  The forward and backward passes are compiled_dqn's (:func:`_upper_forward`,
+:func:`_upper_backward`, BLAS through ``np.dot``), the same arithmetic as torch to float rounding.
+Covered: one-hot features on the CPU (``MLPConfig`` refuses the rest in one line).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from numba import njit
+
+from deepcq import numba_cache
+from deepcq.neural import kernels
+from deepcq.neural.batched import BatchedCQ
+from deepcq.neural.compiled_dqn import (ADAM_EPSILON, BETAS, _backward, _block, _forward, _layer, _tabulate,
+                                        _upper_backward, _upper_forward, adam, stacked_offsets, train_scratch)
+from deepcq.neural.stacked import Stacked
+from deepcq.tabular import sparse
+from deepcq.tabular.kernels import aug_key
+
+_previous_cache = numba_cache.key_on(__name__, "deepcq.neural.compiled_dqn", "deepcq.neural.kernels",
+                                     "deepcq.tabular.sparse", "deepcq.tabular.kernels")
+
+#: float settings (``hp``) and integer ones (``ip``) of :func:`train_round`, by position
+LR, WU_LR, OFFSET_LR, BETA1, BETA2, ADAM_EPS, GRAD_CLIP, TAU, GAMMA = range(9)
+WU, HARD, HUBER, PESSIMISTIC, LEARNED, RETABULATE = range(6)
+
+
+@njit(cache=True)
+def _trunk_forward(w, sizes, offs, act, sk, sl, n_states, z, h):
+    """The augmented trunk at the pairs ``(sk[m], sl[m])``: its one-hot input is the weight rows ``sk`` and
+    ``n_states + sl``, summed before the bias as torch's ``onehot_first`` sums them."""
+    M = sk.shape[0]
+    W, b = _layer(w, sizes, offs, 0)
+    out = _block(z, 0, M, sizes[2])
+    for m in range(M):
+        r0, r1 = sk[m], n_states + sl[m]
+        for j in range(sizes[2]):
+            out[m, j] = b[j] + (W[r0, j] + W[r1, j])
+    return _upper_forward(w, sizes, offs, act, M, z, h)
+
+
+@njit(cache=True)
+def _sq_norm(grad, sizes, offs):
+    """Squared norm of one network's blocks of the stacked gradient ``grad``."""
+    sq = 0.0
+    for layer in range(sizes.shape[0] - 2):
+        gW, gb = _layer(grad, sizes, offs, layer)
+        for i in range(gW.shape[0]):
+            for j in range(gW.shape[1]):
+                sq += np.float64(gW[i, j]) * gW[i, j]
+        for j in range(gb.shape[0]):
+            sq += np.float64(gb[j]) * gb[j]
+    return sq
+
+
+@njit(cache=True)
+def _scale(grad, sizes, offs, c):
+    for layer in range(sizes.shape[0] - 2):
+        gW, gb = _layer(grad, sizes, offs, layer)
+        for i in range(gW.shape[0]):
+            for j in range(gW.shape[1]):
+                gW[i, j] *= c
+        for j in range(gb.shape[0]):
+            gb[j] *= c
+
+
+@njit(cache=True)
+def _lerp(target, online, tau):
+    """``torch.lerp_(target, online, tau)`` for tau < 0.5: ``target + tau * (online - target)``."""
+    t = np.float32(tau)
+    for i in range(target.shape[0]):
+        target[i] += t * (online[i] - target[i])
+
+
+@njit(cache=True)
+def tabulate_networks(w, sizes, act, work, table):
+    """``table[g, s] = Q_g(s)`` of every network ``g`` of the stacked one-hot buffer ``w`` at every state."""
+    x, z, h = work[0], work[4], work[5]
+    offs = np.empty(2 * (sizes.shape[0] - 2), np.int64)
+    feats = np.zeros((1, 1), np.float32)
+    for g in range(table.shape[0]):
+        stacked_offsets(sizes, g, offs)
+        _tabulate(w, sizes, offs, act, True, feats, x, z, h, table[g])
+
+
+@njit(cache=True)
+def _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
+             q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y):
+    """``y[m]``: the TD target of network ``g``'s augmented sample ``m`` (``sl2``: None-like empty for
+    ``Q_k``'s own samples, which bootstrap from ``Q_k``'s target only)."""
+    x, zt, ht = work[0], work[4], work[5]
+    M = s2.shape[0]
+    nxt = np.empty(M, np.float32)
+    feats = np.zeros((1, 1), np.float32)
+    if ip[WU] and not ip[HARD]:
+        qt = _forward(q_tgt, q_sizes, qoffs, act, True, feats, s2, x, zt, ht)
+        for m in range(M):
+            nxt[m] = max(max(qt[m, 0], qt[m, 1]), max(qt[m, 2], qt[m, 3]))
+    else:
+        for m in range(M):
+            row = q_tgt_tab[g, s2[m]]
+            nxt[m] = max(max(row[0], row[1]), max(row[2], row[3]))
+    if ip[PESSIMISTIC] and sl2.shape[0] == M:
+        if not ip[HARD]:
+            tt = _trunk_forward(t_tgt, t_sizes, toffs, act, s2, sl2, n_states, zt, ht)
+        for m in range(M):
+            if term[m] != 0:
+                continue
+            row = sparse.lookup(aug_keys[b], aug_rows[b], aug_key(k, s2[m], sl2[m], n_states))
+            if row < 0:
+                continue
+            best = np.float32(-np.inf)
+            for a in range(4):
+                v = aug_tgt[b, row, a] if ip[HARD] else tt[m, a] + off_tgt[b, row, a]
+                best = max(best, v)
+            nxt[m] = best
+    gamma = np.float32(hp[GAMMA])
+    for m in range(M):
+        y[m] = r[m] + gamma * (np.float32(1.0) - term[m]) * nxt[m]
+
+
+@njit(cache=True)
+def _loss_slopes(q, off_rows, a, y, weight, huber, dq):
+    """``dq`` := d(weight * sum of losses) / d outputs (zero but at the taken actions); ``off_rows``:
+    the samples' offsets added to the outputs first (empty: none)."""
+    M = a.shape[0]
+    for m in range(M):
+        for j in range(4):
+            dq[m, j] = np.float32(0.0)
+        pred = q[m, a[m]] + off_rows[m, a[m]] if off_rows.shape[0] == M else q[m, a[m]]
+        err = pred - y[m]
+        if huber:
+            dq[m, a[m]] = weight * min(max(err, np.float32(-1.0)), np.float32(1.0))
+        else:
+            dq[m, a[m]] = weight * err + weight * err
+
+
+@njit(cache=True)
+def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, q_w, q_tgt, q_grad, q_m, q_v, step,
+                off, off_tgt, aug_tgt, off_m, off_v, off_step, q_tgt_tab, aug_keys, aug_rows, aug_meta, aug_used,
+                own, other, bai, baf, valid_aug, boi, bof, valid_own, work):
+    """One training step of every network ``g = b * n + k`` of the batch (``BatchedCQ.train_step`` with the
+    minibatches ``bai``/``baf`` and, under wU, ``boi``/``bof`` already drawn), Adam step ``step``,
+    SparseAdam step ``off_step`` of the offsets, then the target sync (``ip[RETABULATE]``: this is a hard
+    copy's step)."""
+    B, cap1 = off.shape[0], off.shape[1]
+    n_states = q_tgt_tab.shape[1]
+    M = bai.shape[1]
+    Lt, Lq = t_sizes.shape[0] - 2, q_sizes.shape[0] - 2
+    toffs, qoffs = np.empty(2 * Lt, np.int64), np.empty(2 * Lq, np.int64)
+    x, z, h, d = work[0], work[1], work[2], work[3]
+    feats = np.zeros((1, 1), np.float32)
+    sk, sl, a = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
+    s2, sl2, row = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
+    r, term, y = np.empty(M, np.float32), np.empty(M, np.float32), np.empty(M, np.float32)
+    no_pairs = np.empty(0, np.int64)
+    off_rows = np.empty((M, 4), np.float32)
+    no_offsets = np.empty((0, 4), np.float32)
+    row_grad = np.zeros((cap1, 4), np.float32)
+    touched = np.zeros(cap1, np.bool_)
+    rows_hit = np.empty(n * M, np.int64)
+    huber = ip[HUBER] != 0
+    b1, b2 = hp[BETA1], hp[BETA2]
+    for b in range(B):
+        count = np.float32(0.0)
+        for k in range(n):
+            g = b * n + k
+            c = np.float32(M if valid_aug[g] else 0)
+            if ip[WU]:
+                c += np.float32(M if valid_own[g] else 0)
+            count += c
+        inv = np.float32(1.0) / max(count, np.float32(1.0))
+        sq = 0.0
+        n_hit = 0
+        for k in range(n):
+            g = b * n + k
+            stacked_offsets(t_sizes, g, toffs)
+            stacked_offsets(q_sizes, g, qoffs)
+            for m in range(M):
+                sk[m], sl[m], a[m] = bai[g, m, 0], bai[g, m, 1], bai[g, m, 2]
+                s2[m], sl2[m], row[m] = bai[g, m, 3], bai[g, m, 4], bai[g, m, 5]
+                r[m], term[m] = baf[g, m, 0], baf[g, m, 1]
+            _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
+                     q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y)
+            q = _trunk_forward(t_w, t_sizes, toffs, act, sk, sl, n_states, z, h)
+            for m in range(M):
+                for j in range(4):
+                    off_rows[m, j] = off[b, row[m], j]
+            dq = _block(d, Lt - 1, M, 4)
+            _loss_slopes(q, off_rows, a, y, inv * np.float32(1.0 if valid_aug[g] else 0.0), huber, dq)
+            if ip[LEARNED]:  # the offsets' gradient: each sample's summed into its row, in sample order
+                for m in range(M):
+                    rw = row[m]
+                    if not touched[rw]:
+                        touched[rw] = True
+                        rows_hit[n_hit] = rw
+                        n_hit += 1
+                        for j in range(4):
+                            row_grad[rw, j] = np.float32(0.0)
+                    for j in range(4):
+                        row_grad[rw, j] += dq[m, j]
+            delta = _upper_backward(t_w, t_sizes, toffs, act, M, z, h, d, t_grad)
+            gW, _ = _layer(t_grad, t_sizes, toffs, 0)
+            for m in range(M):
+                for j in range(t_sizes[2]):
+                    gW[sk[m], j] += delta[m, j]
+            for m in range(M):
+                for j in range(t_sizes[2]):
+                    gW[n_states + sl[m], j] += delta[m, j]
+            sq += _sq_norm(t_grad, t_sizes, toffs)
+            if ip[WU]:
+                for m in range(M):
+                    sk[m], a[m], s2[m] = boi[g, m, 0], boi[g, m, 1], boi[g, m, 2]
+                    r[m], term[m] = bof[g, m, 0], bof[g, m, 1]
+                _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt,
+                         aug_tgt, q_tgt_tab, aug_keys, aug_rows, s2, no_pairs, r, term, work, y)
+                pred = _forward(q_w, q_sizes, qoffs, act, True, feats, sk, x, z, h)
+                dq = _block(d, Lq - 1, M, 4)
+                _loss_slopes(pred, no_offsets, a, y, inv * np.float32(1.0 if valid_own[g] else 0.0), huber, dq)
+                _backward(q_w, q_sizes, qoffs, act, True, sk, x, z, h, d, q_grad)
+                sq += _sq_norm(q_grad, q_sizes, qoffs)
+        if hp[GRAD_CLIP] > 0:  # clip_grad_norm_ over the trial's dense gradients (not the offsets')
+            coef = np.float32(hp[GRAD_CLIP]) / (np.float32(math.sqrt(sq)) + np.float32(1e-6))
+            if coef < 1.0:
+                for k in range(n):
+                    stacked_offsets(t_sizes, b * n + k, toffs)
+                    _scale(t_grad, t_sizes, toffs, coef)
+                    if ip[WU]:
+                        stacked_offsets(q_sizes, b * n + k, qoffs)
+                        _scale(q_grad, q_sizes, qoffs, coef)
+        if ip[LEARNED]:  # SparseAdam on the rows the trial's samples touched (RowAdam's order of operations)
+            step_size = hp[OFFSET_LR] * math.sqrt(1.0 - b2**off_step) / (1.0 - b1**off_step)
+            neg = np.float32(-step_size)
+            f1, f2, eps = np.float32(1.0 - b1), np.float32(1.0 - b2), np.float32(hp[ADAM_EPS])
+            for i in range(n_hit):
+                rw = rows_hit[i]
+                touched[rw] = False
+                for j in range(4):
+                    gr = row_grad[rw, j]
+                    old_m, old_v = off_m[b, rw, j], off_v[b, rw, j]
+                    up_m = (gr - old_m) * f1
+                    up_v = (gr * gr - old_v) * f2
+                    off_m[b, rw, j] = old_m + up_m
+                    off_v[b, rw, j] = old_v + up_v
+                    off[b, rw, j] += neg * ((up_m + old_m) / (np.float32(math.sqrt(up_v + old_v)) + eps))
+    adam(t_w, t_m, t_v, t_grad, step, hp[LR], b1, b2, hp[ADAM_EPS])
+    if ip[WU]:
+        adam(q_w, q_m, q_v, q_grad, step, hp[WU_LR], b1, b2, hp[ADAM_EPS])
+    flat_off, flat_off_tgt = off.reshape(-1), off_tgt.reshape(-1)
+    if not ip[HARD]:
+        _lerp(t_tgt, t_w, hp[TAU])
+        _lerp(flat_off_tgt, flat_off, hp[TAU])
+        if ip[WU]:
+            _lerp(q_tgt, q_w, hp[TAU])
+        return
+    if not ip[RETABULATE]:
+        return
+    t_tgt[:] = t_w
+    flat_off_tgt[:] = flat_off
+    if ip[WU]:
+        q_tgt[:] = q_w
+        tabulate_networks(q_tgt, q_sizes, act, work, q_tgt_tab)
+    kernels.tabulate_pairs(n, t_tgt, t_sizes, 0, act, True, own, other, n_states, off_tgt, aug_meta, aug_used, aug_tgt)
+
+
+numba_cache.restore(_previous_cache)
+
+
+class CompiledCQ(BatchedCQ):
+    """:class:`BatchedCQ` whose training step is :func:`train_round` (``backend.engine=compiled``).  Its Adam
+    moments are stacked like the networks (``t_m``/``t_v``, and ``q_m``/``q_v`` under wU), so dropping
+    trials and checkpoints keep them as they keep the networks; the offsets' moments stay the
+    :class:`~deepcq.neural.row_adam.RowAdam`'s, which grow and drop with the pair tables."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        cfg = self.cfg
+        self.t_m, self.t_v = (Stacked(self.G, self.trunk.sizes, cfg.activation, "cpu", requires_grad=False)
+                              for _ in range(2))
+        self.q_m = self.q_v = None
+        if self.wu:
+            self.q_m, self.q_v = (Stacked(self.G, self.qn.sizes, cfg.activation, "cpu", requires_grad=False)
+                                  for _ in range(2))
+        self.hp = np.array([cfg.lr, cfg.wu_lr, cfg.offset_lr, BETAS[0], BETAS[1], ADAM_EPSILON, cfg.grad_clip, cfg.tau,
+                            self.params.gamma], np.float64)
+        self._views()
+        # the Q_k target table by the compiled forward pass (each network on its own, whatever the batch)
+        tabulate_networks(self.h_qt, self.qn.numba_sizes, self.qn.act_code, self.h_work, self.q_tgt_tab.numpy())
+
+    def _views(self) -> None:
+        super()._views()
+        self.h_qt = (self.q_tgt if self.wu else self.qn).flat.detach().numpy()
+        self.h_work = train_scratch(self.trunk.numba_sizes, 1, self.cfg.batch_size)
+        shape = (self.B, self.cap + 1, 4)
+        if self.sparse_opt is not None:
+            self.h_off_m = self.sparse_opt.exp_avg.numpy().reshape(shape)
+            self.h_off_v = self.sparse_opt.exp_avg_sq.numpy().reshape(shape)
+        else:
+            self.h_off_m = self.h_off_v = np.zeros(shape, np.float32)
+        if "t_m" not in vars(self):  # the base constructor's call: the moments come after it
+            return
+        self.h_tm, self.h_tv = self.t_m.flat.numpy(), self.t_v.flat.numpy()
+        self.h_tg = np.zeros_like(self.h_tm)
+        if self.wu:
+            self.h_qm, self.h_qv = self.q_m.flat.numpy(), self.q_v.flat.numpy()
+            self.h_qg = np.zeros_like(self.h_qm)
+        else:
+            self.h_qm = self.h_qv = self.h_qg = np.zeros(1, np.float32)
+
+    def _restored(self) -> None:
+        self._views()
+        self.q_tgt_tab = self.q_tgt_tab.contiguous()
+
+    @torch.no_grad()
+    def drop(self, keep: np.ndarray) -> None:
+        kg = torch.as_tensor((np.flatnonzero(keep)[:, None] * self.n + np.arange(self.n)).ravel())
+        for moments in (self.t_m, self.t_v, self.q_m, self.q_v):
+            if moments is not None:
+                moments.select(kg)
+        super().drop(keep)  # ends in _views
+        self.q_tgt_tab = self.q_tgt_tab.contiguous()
+
+    def train_step(self) -> None:
+        cfg, n, M = self.cfg, self.n, self.cfg.batch_size
+        kernels.sample(self.rng, n, max(cfg.warmup, M), self.rep_aug, self.rep_aug_n, self.pre, self.pre_n, 0, self.cap,
+                       self.batch_aug_i, self.batch_aug_f, self.valid_aug)
+        if self.wu:
+            kernels.sample(self.rng, n, max(cfg.warmup, M - self.n_pre), self.rep_own, self.rep_own_n, self.pre,
+                           self.pre_n, self.n_pre, 0, self.batch_own_i, self.batch_own_f, self.valid_own)
+        self.train_steps += 1
+        off_step = 0
+        if self.sparse_opt is not None:
+            self.sparse_opt.steps += 1
+            off_step = self.sparse_opt.steps
+        retab = self.hard and self.train_steps % cfg.target_period == 0
+        ip = np.array([self.wu, self.hard, cfg.loss == "huber", self.method.pessimistic,
+                       self.sparse_opt is not None, retab], np.int64)
+        train_round(n, self.trunk.act_code, self.hp, ip, self.trunk.numba_sizes, self.qn.numba_sizes,
+                    self.h_t, self.h_tt, self.h_tg, self.h_tm, self.h_tv, self.h_q, self.h_qt, self.h_qg, self.h_qm,
+                    self.h_qv, self.train_steps, self.h_off, self.h_off_tgt, self.h_aug_tgt, self.h_off_m, self.h_off_v,
+                    off_step, self.q_tgt_tab.numpy(), self.aug_keys, self.aug_rows, self.aug_meta, self.aug_used,
+                    self.own_np, self.other_np, self.batch_aug_i, self.batch_aug_f, self.valid_aug, self.batch_own_i,
+                    self.batch_own_f, self.valid_own, self.h_work)

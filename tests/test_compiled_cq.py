@@ -1,0 +1,166 @@
+"""``backend.engine=compiled`` (deepcq.neural.compiled_cq): the torch training step's arithmetic to float
+rounding, trials independent of their batch bit for bit, mid-trial resume, and one-line refusals."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from deepcq.envs.game import maze_game
+from deepcq.methods import get_method
+from deepcq.neural import MLPConfig, build_batch, prelearned_nets
+from deepcq.params import Params, Prelearn
+from deepcq.runs import run as runmod
+from deepcq.runs.rundir import config_digest, result_settings
+from deepcq.tabular.learner import prelearn
+from test_checkpoints import ROOT, assert_same, config, interrupt_at_boundary, quiet, trial_files
+
+torch.set_num_threads(1)
+FAST = dict(prelearn_episodes=20, warmup=32, batch_size=32)
+BIG = 10**6
+
+
+@pytest.fixture(scope="module")
+def short():
+    game = maze_game("tunnel_to_goal", max_steps=150)
+    params = Params(prelearn=Prelearn(episodes=200))
+    return game, params, prelearn(game, params.prelearn, 0)
+
+
+def _open_pairs(learner, b: int) -> None:
+    """A fixed quarter of every agent's pairs opened by hand in trial ``b`` (as the detector would), so
+    that the augmented networks have transitions to train on from the first episodes."""
+    S = learner.S
+    for k in range(learner.n):
+        for sk in range(S):
+            for sl in range(S):
+                if (7 * sk + 3 * sl + k) % 4 == 0:
+                    learner.open_pair(k, sk, sl, b)
+
+
+def _records(B: int, n: int):
+    return (np.zeros((B, BIG), np.int64), np.zeros((B, BIG), np.bool_), np.zeros((B, BIG), np.int64),
+            np.zeros((B, BIG, n)), np.zeros((B, BIG, n), np.int64))
+
+
+@pytest.mark.parametrize("name,target", [("gpcq", "hard"), ("gpcqwu", "hard"), ("gpcq", "soft"), ("gpcqwu", "soft")])
+def test_the_engines_train_the_same_networks_to_float_rounding(name, target, short):
+    """From the same state and minibatches, six compiled steps (hard targets copied every two) give
+    the torch engine's networks, offsets and target tables to float rounding, while the steps moved
+    them by some 5e-3."""
+    game, params, pre = short
+    cfg = MLPConfig(**FAST, target_update=target, target_period=2)
+    nets = prelearned_nets(game, params, cfg, 0, pre)
+    method = get_method(name)
+    learners = [build_batch(game, method, params, [3, 4], c, [pre], [nets])[0]
+                for c in (cfg, dataclasses.replace(cfg, engine="compiled"))]
+    start = {"trunk": learners[0].h_t.copy(), "q": learners[0].h_q.copy()}
+    for L in learners:
+        for b in range(2):
+            _open_pairs(L, b)
+        out = _records(2, game.n_agents)
+        for _ in range(150):
+            L.act(BIG, out)
+    torch_l, comp = learners
+    assert type(comp).__name__ == "CompiledCQ" and (torch_l.rep_aug_n >= cfg.batch_size).all()
+    assert np.array_equal(torch_l.rep_aug, comp.rep_aug)
+    for _ in range(6):
+        for L in learners:
+            L.train_step()
+    wu = method.update_unaugmented
+    pairs = {"trunk": (torch_l.h_t, comp.h_t), "trunk target": (torch_l.h_tt, comp.h_tt),
+             "offsets": (torch_l.h_off, comp.h_off), "target offsets": (torch_l.h_off_tgt, comp.h_off_tgt),
+             "Q_aug target table": (torch_l.h_aug_tgt, comp.h_aug_tgt), "Q_k": (torch_l.h_q, comp.h_q),
+             "Q_k target table": (torch_l.q_tgt_tab.numpy(), comp.q_tgt_tab.numpy())}
+    if wu:
+        pairs["Q_k target"] = (torch_l.q_tgt.flat.numpy(), comp.h_qt)
+    for what, (a, c) in pairs.items():
+        np.testing.assert_allclose(c, a, rtol=1e-4, atol=1e-4 * max(np.abs(a).max(), 1e-3), err_msg=what)
+    assert np.abs(comp.h_t - start["trunk"]).max() > 1e-3 and np.abs(comp.h_off).max() > 1e-3
+    assert (np.abs(comp.h_q - start["q"]).max() > 1e-4) == wu  # Q_k trains under wU only
+
+
+@pytest.mark.parametrize("name,target", [("gpcq", "hard"), ("gpcqwu", "hard"), ("gpcqwu", "soft")])
+def test_a_trial_does_not_depend_on_its_batch(name, target, short):
+    """Under the compiled engine each trial of a batch of three (pairs opened by hand, trials dropped
+    as they finish) ends with the records and tables it has when trained alone, bit for bit."""
+    game, params, pre = short
+    cfg = MLPConfig(**FAST, target_update=target, target_period=5, engine="compiled")
+    nets = prelearned_nets(game, params, cfg, 0, pre)
+    method = get_method(name)
+
+    def run(seeds):
+        learner, _ = build_batch(game, method, params, seeds, cfg, [pre], [nets])
+        for b in range(len(seeds)):
+            _open_pairs(learner, b)
+        return {seeds[i]: r for i, r in learner.train(25)}
+
+    together = run([4, 5, 6])
+    leaves = torch.utils._pytree.tree_leaves
+    for seed in (4, 5, 6):
+        alone = run([seed])[seed]
+        for f in ("steps", "truncated", "collisions", "returns", "augmented"):
+            assert np.array_equal(getattr(together[seed], f), getattr(alone, f)), (seed, f)
+        assert together[seed].tables.keys() == alone.tables.keys()
+        for key in alone.tables:
+            for x, y in zip(leaves(together[seed].tables[key]), leaves(alone.tables[key])):
+                assert torch.equal(x, y), (seed, key)
+    assert not all(torch.equal(x, y) for x, y in zip(leaves(together[4].tables), leaves(together[5].tables)))
+
+
+def test_a_compiled_run_interrupted_mid_batch_resumes_to_the_uninterrupted_files(tmp_path, monkeypatch):
+    """Mid-trial resume restores the engine's Adam moments with the networks: the files are the
+    uninterrupted run's, bit for bit."""
+    cfg = config("backend=mlp", "env=tunnel_to_goal", "experiment=quick", "prelearn.episodes=60", "max_steps=60",
+                 "backend.hidden=[16]", "backend.batch_size=16", "backend.buffer_size=256", "backend.warmup=16",
+                 "progress=false", "method=gpcqwu", "trials=2", "episodes=8", "backend.engine=compiled",
+                 f"cache_dir={tmp_path / 'cache'}")
+    full = tmp_path / "full"
+    runmod.run(dict(cfg, checkpoint_every=None), full, log=quiet)
+    cut = tmp_path / "cut"
+    with monkeypatch.context() as m:
+        seen = interrupt_at_boundary(m, 25)
+        with pytest.raises(SystemExit):
+            runmod.run(dict(cfg, checkpoint_every=3600.0), cut, log=quiet)
+        assert seen[0] == 25
+    assert list((cut / "checkpoints").glob("*.pt"))
+    resumed = []
+    assert runmod.run(dict(cfg, resume=True, checkpoint_every=3600.0), cut, log=resumed.append)["complete"]
+    assert any(line.startswith("resuming from ") for line in resumed), resumed
+    assert_same(trial_files(cut), trial_files(full))
+
+
+def test_engine_torch_keeps_the_digests_and_keys_of_earlier_runs():
+    torch_cfg, compiled = config("backend=mlp"), config("backend=mlp", "backend.engine=compiled")
+    assert "backend.engine" not in result_settings(torch_cfg)
+    assert result_settings(compiled)["backend.engine"] == "compiled"
+    assert config_digest(torch_cfg) != config_digest(compiled)
+    assert MLPConfig().prelearning_fields() == MLPConfig(engine="compiled").prelearning_fields()
+
+
+@pytest.mark.parametrize("kw,words", [(dict(engine="fast"), ("backend.engine", "torch, compiled")),
+                                      (dict(engine="compiled", features="coords"), ("features=coords", "onehot"))])
+def test_settings_the_engine_does_not_cover_are_one_line(kw, words):
+    with pytest.raises(ValueError) as e:
+        MLPConfig(**kw)
+    assert "\n" not in str(e.value) and all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_a_baseline_under_the_compiled_engine_is_refused_before_anything_is_written():
+    with pytest.raises(runmod.ConfigError, match="CQ family's networks only, not method jsq"):
+        runmod.check_config(config("backend=mlp", "method=jsq", "backend.engine=compiled"))
+
+
+def test_train_py_refuses_an_unknown_engine_in_one_line(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, str(ROOT / "train.py"), "backend=mlp", "backend.engine=fast",
+                           f"hydra.run.dir={run_dir}"], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "backend.engine" in lines[0] and "torch, compiled" in lines[0], proc.stderr
+    assert not run_dir.exists()

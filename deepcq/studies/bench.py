@@ -47,6 +47,7 @@ import numpy as np
 
 from deepcq.envs.game import THESIS_GAMES, Game, maze_game, thesis_game
 from deepcq.methods import CQ_FAMILY, THESIS_METHODS, get_method
+from deepcq.neural.config import ENGINES
 from deepcq.params import Params, Prelearn
 from deepcq.pinning import pin_one_cpu
 from deepcq.results import Prelearned, TrialResult
@@ -248,15 +249,18 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
                                                  opts.seed)
                         records.append(record(PRELEARN_METHOD + "/torch", env, "mlp", "prelearn",
                                               int(serial.steps.sum()), time.perf_counter() - t0))
-                # a short untimed run first: one-time costs (loading compiled loops, first calls into
-                # torch) are not part of the steady rate
-                list(run_batch(game, method, params, seeds[:2], config, [pre], [nets], episodes=WARMUP_EPISODES))
-                t0 = time.perf_counter()
-                results = [r for _, r in run_batch(game, method, params, seeds, config, [pre], [nets], episodes=episodes)]
-                seconds = time.perf_counter() - t0
-                records.append(record(m, env, "mlp", "multi", sum(r.agent_steps for r in results), seconds, trials))
-                if opts.mlp_profile:
-                    profile_rounds(game, method, params, seeds, config, pre, nets)
+                for engine in opts.mlp_engines:  # backend.engine: the training step's engine
+                    cfg = dataclasses.replace(config, engine=engine)
+                    # a short untimed run first: one-time costs (loading compiled loops, first calls into
+                    # torch) are not part of the steady rate
+                    list(run_batch(game, method, params, seeds[:2], cfg, [pre], [nets], episodes=WARMUP_EPISODES))
+                    t0 = time.perf_counter()
+                    results = [r for _, r in run_batch(game, method, params, seeds, cfg, [pre], [nets], episodes=episodes)]
+                    seconds = time.perf_counter() - t0
+                    records.append(record(m, env, "mlp" if engine == "torch" else f"mlp/{engine}", "multi",
+                                          sum(r.agent_steps for r in results), seconds, trials))
+                    if opts.mlp_profile:
+                        profile_rounds(game, method, params, seeds, cfg, pre, nets)
             else:
                 list(run_baseline_batch(game, method, params, seeds[:2], config, episodes=WARMUP_EPISODES))
                 t0 = time.perf_counter()
@@ -304,9 +308,9 @@ def ratios(records: list[dict]) -> list[str]:
     out = []
     for r in records:
         t = tab.get((r["method"], r["env"]))
-        if r["backend"] == "mlp" and r["phase"] == "multi" and t is not None:
+        if r["backend"].startswith("mlp") and r["phase"] == "multi" and t is not None:
             ratio = r["agent_steps_per_s"] / t["agent_steps_per_s"]
-            out.append(f"{r['method']} on {r['env']}: mlp ({r['trials']} trials) {_si(r['agent_steps_per_s'])} / tabular "
+            out.append(f"{r['method']} on {r['env']}: {r['backend']} ({r['trials']} trials) {_si(r['agent_steps_per_s'])} / tabular "
                        f"{_si(t['agent_steps_per_s'])} agent-steps/s = 1/{1 / ratio:,.0f}")
     return out
 
@@ -429,6 +433,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--backends", nargs="+", default=["tabular"], choices=sorted(BENCHMARKS))
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
     ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp measurement")
+    ap.add_argument("--mlp-engines", nargs="+", default=["torch"], choices=ENGINES, metavar="ENGINE",
+                    help=f"backend.engine of each CQ-family mlp measurement ({', '.join(ENGINES)}; "
+                         "compiled is recorded as backend mlp/compiled)")
     ap.add_argument("--mlp-profile", action="store_true", help="after each mlp CQ-family measurement, profile its rounds")
     ap.add_argument("--mlp-torch-prelearning", action="store_true",
                     help="also time neural prelearning with backend.prelearn_engine=torch (the serial engine)")

@@ -44,11 +44,13 @@ REDUCED = [
     ("maze_gpcq_fewer_steps", 5, ()),
     ("maze_gpcq_fewer_augmented", 5, ()),
     ("gpcqwu_minimum", 3, ()),
-    ("joint_far_from_optimum", 1, ()),
+    # JSQ and JSAQ on CMU and TunnelToGoal3 at the full 10,000 episodes: 15 s, and the reduced budget only
+    # makes "far from the optimum" easier to hold; the full-protocol check below covers it (-m slow)
+    pytest.param("joint_far_from_optimum", 1, (), marks=pytest.mark.slow),
 ]
 
 
-@pytest.mark.parametrize("key, trials, extra", REDUCED, ids=[r[0] for r in REDUCED])
+@pytest.mark.parametrize("key, trials, extra", REDUCED, ids=[(r.values if hasattr(r, "values") else r)[0] for r in REDUCED])
 def test_claim_on_reduced_budget(key, trials, extra, tmp_path_factory):
     results = reduced_results(key, tmp_path_factory, trials, *extra)
     holds, measured = CLAIMS_BY_KEY[key].evaluate(results)

@@ -53,6 +53,7 @@ def assert_same_runs(a: Path, b: Path, names: list[str]) -> None:
                         np.testing.assert_array_equal(za[k], zb[k], err_msg=f"{name}/{t}: {k}")
 
 
+@pytest.mark.slow  # 14 s: the launcher itself runs by default in test_failed_job_one_line_the_others_collected and test_cli's sweep
 def test_reproduce_submitit_local_equals_joblib(tmp_path):
     assert reproduce.main([*REPRO, "jobs=2", f"out={tmp_path / 'joblib'}", f"cache_dir={tmp_path / 'cj'}"]) == 0
     proc = module("deepcq.reproduce", *REPRO, f"out={tmp_path / 'submitit'}", f"cache_dir={tmp_path / 'cs'}",
@@ -66,6 +67,7 @@ def test_reproduce_submitit_local_equals_joblib(tmp_path):
     assert "launcher" not in json.loads((tmp_path / "joblib" / "reproduce.json").read_text())["runs"][0]
 
 
+@pytest.mark.slow  # 40 s: a prelearning job and two runs, each a process of its own
 def test_compare_submitit_local_equals_joblib(tmp_path):
     runs = [compare_run("tabular"), compare_run("mlp")]
     assert compare.main([*COMPARE, "jobs=1", f"out={tmp_path / 'joblib'}", f"docs={tmp_path / 'dj'}",

@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.deepcq-installed
 
-.PHONY: setup test test-slow train bench reproduce report extensions docs benchmarl clean
+.PHONY: setup test test-slow train bench reproduce report extensions docs benchmarl pogema clean
 
 setup: $(STAMP)
 
@@ -50,5 +50,12 @@ benchmarl:
 	$(BENCHMARL_VENV)/bin/python -m pip install --quiet "benchmarl==1.5.2" pytest -e .
 	$(BENCHMARL_VENV)/bin/python -m deepcq.benchmarl_task $(ARGS)
 
+# pogema 1.4.0 pins gymnasium 0.28.1, numpy <= 1.26.4, pydantic <= 1.9.1: an environment of its own that
+# runs only POGEMA; deepcq.envs.pogema_bridge drives it over a pipe (docs/generalisation.md, "Inside POGEMA")
+POGEMA_VENV := .venv-pogema
+pogema:
+	@test -x $(POGEMA_VENV)/bin/python || $(PYTHON) -m venv $(POGEMA_VENV)
+	$(POGEMA_VENV)/bin/python -m pip install --quiet "pogema==1.4.0"
+
 clean:
-	rm -rf $(VENV) $(BENCHMARL_VENV) outputs multirun
+	rm -rf $(VENV) $(BENCHMARL_VENV) $(POGEMA_VENV) outputs multirun

@@ -681,6 +681,8 @@ def main(argv=None) -> int:
     ap.add_argument("--log-every", type=transfer._positive("--log-every", 0), default=100,
                     help="progress line every N training episodes, 0 none [%(default)s]")
     ap.add_argument("--json", default=DEFAULT_JSON, help="the JSON written [%(default)s]")
+    ap.add_argument("--save", default=None,
+                    help="also write the trained phase (open signatures, head, config; load_cq reads it) here [none]")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -702,9 +704,40 @@ def main(argv=None) -> int:
         result["wall_s"] = time.perf_counter() - t0
     except ValueError as exc:
         ap.exit(2, f"{ap.prog}: error: {exc}\n")
-    result.pop("learner")
+    learner = result.pop("learner")
     transfer.report_run(result, "python -m deepcq.neural.transfer_cq", argv, table, args.json)
+    if args.save:
+        save_cq(args.save, learner, args.qk)
+        print(f"wrote {args.save}")
     return 0
+
+
+def save_cq(path: str | Path, cq: TransferCQ, qk_path: str | None = None) -> None:
+    """The trained phase as :func:`load_cq` reads it: config, open signatures and their causes, the head."""
+    from deepcq import io as dio
+
+    dio.torch_save(path, {"config": dataclasses.asdict(cq.cfg), "qk": qk_path, "opened": torch.from_numpy(cq.opened),
+                          "cause": torch.from_numpy(cq.cause), "head": cq.head.state_dict(), "info": cq.info})
+
+
+def load_cq(path: str | Path, qk: transfer.Prelearned) -> TransferCQ:
+    """The phase written by ``python -m deepcq.neural.transfer_cq --save PATH``, on ``qk`` (the ``Q_k`` it
+    was trained on: :func:`load_qk` of its ``--qk``), frozen."""
+    p = Path(path)
+    if not p.is_file():
+        raise _err(f"--cq {str(path)!r} is not a file; write one with python -m deepcq.neural.transfer_cq --save PATH")
+    try:
+        saved = torch.load(p, weights_only=True)
+        cq = TransferCQ(CQConfig(**saved["config"]), qk)
+        cq.opened[:] = saved["opened"].numpy()
+        cq.cause[:] = saved["cause"].numpy()
+        cq.head.load_state_dict(saved["head"])
+        cq.info = dict(saved.get("info") or {}, loaded_from=str(path), qk=saved.get("qk"))
+    except Exception as exc:  # not one of this module's files: one line
+        raise _err(f"--cq {str(path)!r} is not a CQ phase saved by deepcq.neural.transfer_cq "
+                   f"({type(exc).__name__}: {str(exc).splitlines()[0][:120] if str(exc) else ''})") from None
+    cq.head.eval()
+    return cq
 
 
 if __name__ == "__main__":

@@ -168,6 +168,8 @@ def test_bad_input_is_one_line(capsys, tmp_path):
     assert "--maps takes one count or one per --agents" in err
     err = _one_line(capsys, ["--maps", "129", "--agents", "8"])
     assert "exceeds the 128 maps" in err
+    err = _one_line(capsys, ["--policies", "cq", "--agents", "8", "--maps", "1"])
+    assert "need --cq" in err
 
 
 def test_a_python_without_pogema_is_one_line_naming_the_install(capsys, tmp_path):
@@ -179,3 +181,34 @@ def test_a_python_without_pogema_is_one_line_naming_the_install(capsys, tmp_path
                              "--json", str(tmp_path / "out.json")])
     assert "pogema does not import" in err and "make pogema" in err and "pogema==1.4.0" in err
     assert not (tmp_path / "out.json").exists()
+
+
+def test_the_saved_cq_phase_loads_back_and_with_nothing_open_acts_as_q_k(tmp_path, proc):
+    from deepcq.neural import transfer_cq as tcq
+
+    qk = tcq.load_qk(_tiny_qk(tmp_path))
+    cq = tcq.TransferCQ(tcq.CQConfig(buffer=128, batch=128), qk)
+    path = tmp_path / "cq.pt"
+    tcq.save_cq(path, cq)
+    back = tcq.load_cq(path, qk)
+    assert not back.opened.any()
+    st = _reset(proc)
+    dist = pb.goal_distances(np.asarray(st["global_obstacles"]), st["target_xy"])
+    x = pb.features(st, dist, qk.config.channels, qk.config.radius)
+    home = np.zeros(len(STARTS), dtype=bool)
+    pol = pb.CQPolicy(back)
+    pol.reset(len(STARTS), np.random.default_rng(0))
+    np.testing.assert_array_equal(pol.act(x, st, dist, home), pb.QkPolicy(qk).act(x, st, dist, home))
+    cq.opened[:] = True  # every signature open, the head trained a little: the loaded copy acts the same
+    with __import__("torch").no_grad():
+        cq.head.gate[:] = 1.0
+    tcq.save_cq(path, cq)
+    back = tcq.load_cq(path, qk)
+    acts = []
+    for c in (cq, back):
+        pol = pb.CQPolicy(c)
+        pol.reset(len(STARTS), np.random.default_rng(0))
+        acts.append(pol.act(x, st, dist, home))
+    np.testing.assert_array_equal(acts[0], acts[1])
+    with pytest.raises(ValueError, match="is not a CQ phase saved by"):
+        tcq.load_cq(_tiny_qk(tmp_path), qk)

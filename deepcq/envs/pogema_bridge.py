@@ -430,6 +430,9 @@ def main(argv=None) -> int:
                     help="CQ phase of python -m deepcq.neural.transfer_cq --save (on the same Q_k): adds its rows [none]")
     ap.add_argument("--cq-epsilon", type=transfer._number("--cq-epsilon"), default=0.1,
                     help="exploration on matched steps of the 'eps' CQ row [%(default)s]")
+    ap.add_argument("--policies", nargs="+", choices=POLICIES, default=None,
+                    help="rows to run: qk (independent greedy Q_k), cq and cq_eps (need --cq) "
+                         "[qk, and cq cq_eps with --cq]")
     ap.add_argument("--agents", type=_agents, nargs="+", default=[8, 16, 32],
                     help=f"agent counts, of {', '.join(map(str, BENCHMARK_AGENTS))} [%(default)s]")
     ap.add_argument("--maps", type=transfer._positive("--maps"), nargs="+", default=[128],
@@ -461,6 +464,9 @@ def main(argv=None) -> int:
             raise _err(f"--maps {max(n_maps)} exceeds the {len(maps)} maps of {args.maps_file}")
         if not 0.0 <= args.cq_epsilon <= 1.0:
             raise _err(f"--cq-epsilon must be a number in [0, 1], got {args.cq_epsilon}")
+        chosen = args.policies or (["qk", "cq", "cq_eps"] if args.cq else ["qk"])
+        if not args.cq and set(chosen) & {"cq", "cq_eps"}:
+            raise _err("--policies cq and cq_eps need --cq (a phase saved by python -m deepcq.neural.transfer_cq --save)")
         python = find_python(args.pogema_python)  # before the loading: a missing POGEMA is said first
         from deepcq.neural import transfer_cq
 
@@ -470,9 +476,8 @@ def main(argv=None) -> int:
         except ValueError as exc:
             raise _err(str(exc).removeprefix("transfer_cq: ")) from None
         published = load_published(args.published)
-        policies = {"qk": QkPolicy(qk)}
-        if cq is not None:
-            policies.update(cq=CQPolicy(cq), cq_eps=CQPolicy(cq, args.cq_epsilon))
+        make = {"qk": lambda: QkPolicy(qk), "cq": lambda: CQPolicy(cq), "cq_eps": lambda: CQPolicy(cq, args.cq_epsilon)}
+        policies = {key: make[key]() for key in POLICIES if key in chosen}
         t0 = time.perf_counter()
         measured = {}
         with PogemaProcess(python) as proc:

@@ -717,7 +717,8 @@ def save_cq(path: str | Path, cq: TransferCQ, qk_path: str | None = None) -> Non
     from deepcq import io as dio
 
     dio.torch_save(path, {"config": dataclasses.asdict(cq.cfg), "qk": qk_path, "opened": torch.from_numpy(cq.opened),
-                          "cause": torch.from_numpy(cq.cause), "head": cq.head.state_dict(), "info": cq.info})
+                          "cause": torch.from_numpy(cq.cause), "head": cq.head.state_dict(),
+                          "info": getattr(cq, "info", {})})
 
 
 def load_cq(path: str | Path, qk: transfer.Prelearned) -> TransferCQ:

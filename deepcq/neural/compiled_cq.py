@@ -59,16 +59,36 @@ def _trunk_forward(w, sizes, offs, act, sk, sl, n_states, z, h):
 
 
 @njit(cache=True)
+def _sum_squares(x):
+    """``sum(x ** 2)`` in float64 with eight running sums (a fixed order, eight times the throughput of one)."""
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+    n8 = x.shape[0] // 8 * 8
+    for i in range(0, n8, 8):
+        v0, v1, v2, v3 = np.float64(x[i]), np.float64(x[i + 1]), np.float64(x[i + 2]), np.float64(x[i + 3])
+        v4, v5, v6, v7 = np.float64(x[i + 4]), np.float64(x[i + 5]), np.float64(x[i + 6]), np.float64(x[i + 7])
+        a0 += v0 * v0
+        a1 += v1 * v1
+        a2 += v2 * v2
+        a3 += v3 * v3
+        a4 += v4 * v4
+        a5 += v5 * v5
+        a6 += v6 * v6
+        a7 += v7 * v7
+    for i in range(n8, x.shape[0]):
+        v = np.float64(x[i])
+        a0 += v * v
+    return ((a0 + a1) + (a2 + a3)) + ((a4 + a5) + (a6 + a7))
+
+
+@njit(cache=True)
 def _sq_norm(grad, sizes, offs):
     """Squared norm of one network's blocks of the stacked gradient ``grad``."""
+    L = sizes.shape[0] - 2
     sq = 0.0
-    for layer in range(sizes.shape[0] - 2):
-        gW, gb = _layer(grad, sizes, offs, layer)
-        for i in range(gW.shape[0]):
-            for j in range(gW.shape[1]):
-                sq += np.float64(gW[i, j]) * gW[i, j]
-        for j in range(gb.shape[0]):
-            sq += np.float64(gb[j]) * gb[j]
+    for layer in range(L):
+        n_in, n_out = sizes[layer + 1], sizes[layer + 2]
+        sq += _sum_squares(grad[offs[layer]:offs[layer] + n_in * n_out])
+        sq += _sum_squares(grad[offs[L + layer]:offs[L + layer] + n_out])
     return sq
 
 

@@ -154,14 +154,17 @@ def _backward(w, sizes, offs, act, onehot, states, x, z, h, d, grad):
 
 @njit(cache=True)
 def _upper_backward(w, sizes, offs, act, M, z, h, d, grad):
-    """Zero the network's blocks of ``grad``, then every gradient but the first layer's weights (which
-    depend on how the input is encoded); returns the first layer's delta ``[M, h1]``."""
+    """Every gradient of the network's blocks of ``grad`` but the first layer's weights (which depend on
+    how the input is encoded; zeroed here for the caller to add to); returns the first layer's delta
+    ``[M, h1]``.  The other weights' blocks are written whole by ``np.dot``, so only the biases and the
+    first layer are zeroed."""
     L = sizes.shape[0] - 2
     for layer in range(L):
         gW, gb = _layer(grad, sizes, offs, layer)
-        for i in range(gW.shape[0]):
-            for j in range(gW.shape[1]):
-                gW[i, j] = np.float32(0.0)
+        if layer == 0:
+            for i in range(gW.shape[0]):
+                for j in range(gW.shape[1]):
+                    gW[i, j] = np.float32(0.0)
         for j in range(gb.shape[0]):
             gb[j] = np.float32(0.0)
     for layer in range(L - 1, -1, -1):

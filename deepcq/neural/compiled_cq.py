@@ -125,8 +125,8 @@ def tabulate_networks(w, sizes, act, work, table):
 @njit(cache=True)
 def _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
              q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y):
-    """``y[m]``: the TD target of network ``g``'s augmented sample ``m`` (``sl2``: None-like empty for
-    ``Q_k``'s own samples, which bootstrap from ``Q_k``'s target only)."""
+    """``y[m]``: the TD target of network ``g``'s sample ``m``; an empty ``sl2`` marks ``Q_k``'s own samples
+    (wU), which bootstrap from ``Q_k``'s target only, never from a pair."""
     x, zt, ht = work[0], work[4], work[5]
     M = s2.shape[0]
     nxt = np.empty(M, np.float32)

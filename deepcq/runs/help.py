@@ -35,7 +35,7 @@ def choices() -> dict[str, tuple]:
             "prelearn.stop": PRELEARN_STOPS, "backend.features": nc.FEATURES, "backend.activation": nc.ACTIVATIONS,
             "backend.loss": nc.LOSSES, "backend.target_update": nc.TARGET_UPDATES, "backend.aug_offset": nc.OFFSETS,
             "backend.device": nc.DEVICES, "backend.prelearn_mode": nc.PRELEARN_MODES,
-            "backend.prelearn_engine": nc.PRELEARN_ENGINES, "backend.deep.activation": nc.ACTIVATIONS,
+            "backend.prelearn_engine": nc.PRELEARN_ENGINES, "backend.engine": nc.ENGINES, "backend.deep.activation": nc.ACTIVATIONS,
             "backend.deep.target_update": nc.TARGET_UPDATES, "backend.deep.loss": nc.DEEP_LOSSES}
 WIDTH = 100
 

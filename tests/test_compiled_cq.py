@@ -48,7 +48,13 @@ def _records(B: int, n: int):
             np.zeros((B, BIG, n)), np.zeros((B, BIG, n), np.int64))
 
 
-@pytest.mark.parametrize("name,target", [("gpcq", "hard"), ("gpcqwu", "hard"), ("gpcq", "soft"), ("gpcqwu", "soft")])
+#: the default suite keeps the two that between them take every branch (hard tables without wU, soft
+#: target networks with wU); the other two behind ``slow``
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name,target", [("gpcq", "hard"), pytest.param("gpcqwu", "hard", marks=SLOW),
+                                         pytest.param("gpcq", "soft", marks=SLOW), ("gpcqwu", "soft")])
 def test_the_engines_train_the_same_networks_to_float_rounding(name, target, short):
     """From the same state and minibatches, six compiled steps (hard targets copied every two) give
     the torch engine's networks, offsets and target tables to float rounding, while the steps moved
@@ -85,7 +91,8 @@ def test_the_engines_train_the_same_networks_to_float_rounding(name, target, sho
     assert (np.abs(comp.h_q - start["q"]).max() > 1e-4) == wu  # Q_k trains under wU only
 
 
-@pytest.mark.parametrize("name,target", [("gpcq", "hard"), ("gpcqwu", "hard"), ("gpcqwu", "soft")])
+@pytest.mark.parametrize("name,target", [pytest.param("gpcq", "hard", marks=SLOW), ("gpcqwu", "hard"),
+                                         pytest.param("gpcqwu", "soft", marks=SLOW)])
 def test_a_trial_does_not_depend_on_its_batch(name, target, short):
     """Under the compiled engine each trial of a batch of three (pairs opened by hand, trials dropped
     as they finish) ends with the records and tables it has when trained alone, bit for bit."""
@@ -156,6 +163,7 @@ def test_a_baseline_under_the_compiled_engine_is_refused_before_anything_is_writ
         runmod.check_config(config("backend=mlp", "method=jsq", "backend.engine=compiled"))
 
 
+@pytest.mark.slow  # a subprocess (2 s); the one-line rule of train.py is pinned in test_cli.py, the message above
 def test_train_py_refuses_an_unknown_engine_in_one_line(tmp_path):
     run_dir = tmp_path / "run"
     proc = subprocess.run([sys.executable, str(ROOT / "train.py"), "backend=mlp", "backend.engine=fast",

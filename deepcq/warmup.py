@@ -32,7 +32,9 @@ def _runs(part: str) -> list[tuple[str, list[str]]]:
 
     if part == "tabular":
         return [(m, ["backend=tabular"]) for m in BASELINES + CQ_FAMILY]
-    return [(m, MLP) for m in (CQ_FAMILY if part == "mlp-cq" else BASELINES + DEEP)]
+    if part == "mlp-cq":  # and one under the compiled engine (its training step: one loop for every method)
+        return [(m, MLP) for m in CQ_FAMILY] + [("gpcqwu", [*MLP, "backend.engine=compiled"])]
+    return [(m, MLP) for m in BASELINES + DEEP]
 
 
 PARTS = ("tabular", "mlp-cq", "mlp-others")

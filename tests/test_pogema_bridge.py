@@ -144,13 +144,14 @@ def _one_line(capsys, argv):
     return err
 
 
-def _tiny_qk(tmp_path):
+def _tiny_qk(tmp_path, size=20):
+    """An untrained Q_k checkpoint as python -m deepcq.neural.transfer --save writes it."""
     from deepcq import io as dio
     from deepcq.neural import transfer
 
-    cfg = transfer.TransferConfig()
+    cfg = transfer.TransferConfig(size=size, hidden=8)
     net = transfer.make_net(len(cfg.channels), cfg.radius, cfg.net, cfg.hidden)
-    path = tmp_path / "qk.pt"
+    path = tmp_path / f"qk{size}.pt"
     dio.torch_save(path, {"config": {**dataclasses.asdict(cfg), "channels": list(cfg.channels)},
                           "state_dict": net.state_dict()})
     return str(path)
@@ -212,3 +213,17 @@ def test_the_saved_cq_phase_loads_back_and_with_nothing_open_acts_as_q_k(tmp_pat
     np.testing.assert_array_equal(acts[0], acts[1])
     with pytest.raises(ValueError, match="is not a CQ phase saved by"):
         tcq.load_cq(_tiny_qk(tmp_path), qk)
+
+
+def test_transfer_cq_save_writes_the_phase_that_load_cq_reads(tmp_path, capsys):
+    from deepcq.neural import transfer_cq as tcq
+
+    ck = _tiny_qk(tmp_path, size=16)
+    saved = tmp_path / "cq.pt"
+    assert tcq.main(["--qk", ck, "--size", "16", "--maps", "4", "--agents", "3", "--episodes", "2", "--eval-maps", "1",
+                     "--eval-agents", "3", "--log-every", "0", "--json", str(tmp_path / "r.json"),
+                     "--save", str(saved)]) == 0
+    assert f"wrote {saved}" in capsys.readouterr().out
+    back = tcq.load_cq(saved, tcq.load_qk(ck))
+    assert back.cfg.n_agents == 3 and back.cfg.episodes == 2 and back.info["episodes"] == 2
+    assert int(back.opened.sum()) == back.info["opened"]

@@ -45,7 +45,26 @@ distance to its goal: knowledge of another agent's goal, which POGEMA's observat
 
 Metrics: POGEMA's own wrappers' (``infos[0]["metrics"]``: CSR, ISR, SoC, makespan) per episode, and
 the published numbers read from the benchmark's ``raw_data_MAPF/02-mazes/*.json``
-(:func:`summarise_published`, stored in ``deepcq/data/pogema/published_02_mazes_mapf.json``).
+(:func:`summarise_published`, stored in ``deepcq/data/pogema/published_02_mazes_mapf.json``).  With
+seed 0, pogema 1.4.0 places the benchmark's starts and goals: LaCAM's published SoC is at or above
+the lower bound computed here on all 384 episodes of 8, 16 and 32 agents, and equal to it on 39 of
+the 128 at 8 agents.
+
+Measured (``python -m deepcq.envs.pogema_bridge --qk outputs/transfer/main.pt --cq PATH --agents 8 16
+32``; 128 maps, one episode each; CSR / ISR; details in docs/generalisation.md, "Inside POGEMA"):
+
+===============================================  =============  =============  =============
+policy                                           8 agents       16 agents      32 agents
+===============================================  =============  =============  =============
+independent greedy ``Q_k``                       0.102 / 0.615  0.000 / 0.397  0.000 / 0.219
+CQ frozen, greedy                                0.141 / 0.687  0.008 / 0.572  0.000 / 0.484
+CQ frozen, epsilon 0.1 on matched steps          0.258 / 0.792  0.039 / 0.716  0.000 / 0.583
+published IQL                                    0.062 / 0.452  0.000 / 0.439  0.000 / 0.335
+published QMIX                                   0.203 / 0.600  0.000 / 0.495  0.000 / 0.350
+published QPLEX                                  0.492 / 0.781  0.000 / 0.600  0.000 / 0.471
+published MAMBA                                  0.516 / 0.908  0.070 / 0.781  0.000 / 0.405
+published DCC                                    0.961 / 0.995  0.766 / 0.977  0.359 / 0.894
+===============================================  =============  =============  =============
 """
 
 from __future__ import annotations
@@ -420,10 +439,12 @@ def main(argv=None) -> int:
                     "environment on the POGEMA benchmark's 128 validation mazes (MAPF 02-mazes: on_target=nothing, "
                     "soft collisions, 128 steps, obs radius 5, seed 0), one episode per map and agent count, and "
                     "print POGEMA's own metrics (CSR, ISR, SoC, makespan) beside the benchmark's published raw "
-                    "results. POGEMA runs in its own interpreter (make pogema creates .venv-pogema). Writes only the "
-                    f"JSON that --json names (default {DEFAULT_JSON}): per policy and agent count the means and each "
-                    "map's metrics, and the published means. One torch thread. Takes about 1 minute per policy per "
-                    "100 episodes at 8 agents and 3 at 32 (measured on a shared core).")
+                    "results. POGEMA runs in its own interpreter (make pogema creates .venv-pogema). Prints the table; "
+                    f"writes only the JSON that --json names (default {DEFAULT_JSON}; keys: measured[agents][policy] "
+                    "with the means of CSR, ISR, SoC, makespan, soc_ratio, wall_s and per_map, published, env, "
+                    "pogema_version, command, wall_s). One torch thread. Measured on one shared core, 128 maps: "
+                    "the qk row 20 s at 8 agents, 40 s at 16, 73 s at 32 (2 min 17 s for 8 16 32); each CQ row "
+                    "about 30 s, 65 s and 112 s.")
     ap.add_argument("--qk", default="outputs/transfer/main.pt",
                     help="Q_k checkpoint of python -m deepcq.neural.transfer --save [%(default)s]")
     ap.add_argument("--cq", default=None,

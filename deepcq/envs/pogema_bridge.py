@@ -24,9 +24,10 @@ POGEMA's own ``obstacles`` (a one-cell obstacle frame around the map, empty beyo
 window's border, from ``global_xy`` and ``global_target_xy`` (POGEMA's ``get_square_target``); the
 ``cost_to_go`` and ``distance`` channels need shortest-path distances to the goal over the whole
 map, computed here from ``global_obstacles`` (scipy's breadth-first search).  That is global map
-knowledge: POGEMA's MAPF observation hands it to every agent, and the benchmark's DCC, SCRIMP and
-Follower use it, but a learner reading only the 11 x 11 window (as IQL, VDN, QMIX, QPLEX and MAMBA
-are described to) does not get it.  The tests check every channel against ``mapf.observe`` on a
+knowledge: POGEMA's MAPF observation hands it to every agent, and the benchmark's code for DCC,
+Follower and MAMBA reads it (``global_obstacles``), but a learner reading only the 11 x 11 window
+does not get it (what the benchmark's IQL, VDN, QMIX and QPLEX read was not checked: their code is
+not in its repository).  The tests check every channel against ``mapf.observe`` on a
 hand-made map.
 
 Actions.  The project's four moves (left, down, right, up: :data:`deepcq.envs.layout.MOVES`) map to

@@ -647,7 +647,8 @@ def main(argv=None) -> int:
                     "is matched at the next: trained on training maps with new starts and goals every episode, then "
                     "run frozen on held-out maps beside independent greedy Q_k and the prioritised planner on the "
                     "same episodes. Prints the table; writes only the JSON that --json names "
-                    f"(default {DEFAULT_JSON}). One torch thread. With --qk at the defaults it takes about 6 minutes "
+                    f"(default {DEFAULT_JSON}) and, with --save, the trained phase. One torch thread. "
+                    "With --qk at the defaults it takes about 6 minutes "
                     "(measured on one shared core: training 250-290 s, evaluation 1 min; 7 min with --eval-agents 8 16); "
                     "without --qk, add the Q_k training (--qk-steps 15000: about 2 minutes).")
     ap.add_argument("--qk", default=None,

@@ -51,7 +51,7 @@ benchmarl:
 	$(BENCHMARL_VENV)/bin/python -m deepcq.benchmarl_task $(ARGS)
 
 # pogema 1.4.0 pins gymnasium 0.28.1, numpy <= 1.26.4, pydantic <= 1.9.1: an environment of its own that
-# runs only POGEMA; deepcq.envs.pogema_bridge drives it over a pipe (docs/generalisation.md, "Inside POGEMA")
+# runs only POGEMA; deepcq.neural.pogema_bridge drives it over a pipe (docs/generalisation.md, "Inside POGEMA")
 POGEMA_VENV := .venv-pogema
 pogema:
 	@test -x $(POGEMA_VENV)/bin/python || $(PYTHON) -m venv $(POGEMA_VENV)

@@ -1,4 +1,4 @@
-"""The POGEMA bridge (deepcq/envs/pogema_bridge.py).  pogema 1.4.0's pins cannot share this project's
+"""The POGEMA bridge (deepcq/neural/pogema_bridge.py).  pogema 1.4.0's pins cannot share this project's
 environment, so POGEMA runs in an interpreter of its own (``make pogema``: ``.venv-pogema``); the
 tests that need it skip where none is found.  The bad-input lines are tested without it."""
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from deepcq.envs import mapf
-from deepcq.envs import pogema_bridge as pb
+from deepcq.neural import pogema_bridge as pb
 from deepcq.envs.layout import MOVES
 
 HAND_MAP = """

@@ -41,16 +41,8 @@ from deepcq.runs.schema import check as check_schema
 NON_RESULT_KEYS = ("resume", "overwrite", "verbose", "checkpoint_every", "progress", "cache_dir", "hydra", "trials", "save_tables", "episodes_csv",
                    "logger")
 LAST = 100  # episodes that make up the thesis's final statistics
-#: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
-#: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
-#: before the key), exact ties, no online offsets, no escape, the reward detector; None: settings that change no run of the
-#: methods there were before them (the deep family's), compared as the resumed run's own values
-ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
-              "prelearn.stable_checks": 5, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
-              "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
-              "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
-              "detector": "reward", "detector_effect": 0.5, "detector_radius": 0,
-              "backend.engine": "torch"}
+#: result keys added after runs were made, with what an earlier run ran (defined beside the digest)
+ADDED_KEYS = rundir.ADDED_KEYS
 
 
 ConfigError = rundir.ConfigError

@@ -37,9 +37,20 @@ def _free(key: str, keys: tuple[str, ...]) -> bool:
     return any(key == k or key.startswith(k + ".") for k in keys)
 
 
-#: settings added after run directories had digests, with the value every earlier run had: left out of the
-#: digest at that value, so an earlier run keeps its directory
-LATER_KEYS = {"prelearn.settle": False, "detector_radius": 0, "backend.engine": "torch"}
+#: Result keys added after runs were made (dotted paths), with what a run directory without one ran:
+#: the thesis's partner draw, a fixed prelearning length, the torch prelearning engine (the only one
+#: before the key), exact ties, no online offsets, no escape, the reward detector; None: settings that change no run of the
+#: methods there were before them (the deep family's), compared as the resumed run's own values
+ADDED_KEYS = {"partner": "random", "prelearn.stop": "fixed", "prelearn.check_every": 100,
+              "prelearn.stable_checks": 5, "prelearn.settle": False, "backend.prelearn_engine": "torch", "backend.deep": None,
+              "backend.tie_tolerance": 0.0, "backend.offset_td": 0.0,
+              "escape": "none", "escape_after": 500, "escape_probe": 300, "escape_window": 100,
+              "detector": "reward", "detector_effect": 0.5, "detector_radius": 0,
+              "backend.engine": "torch"}
+
+#: the keys of :data:`ADDED_KEYS` added after run directories had digests: left out of the digest at
+#: the value every earlier run had, so an earlier run keeps its directory
+LATER_KEYS = {k: ADDED_KEYS[k] for k in ("prelearn.settle", "detector_radius", "backend.engine")}
 
 
 def result_settings(cfg: dict) -> dict:

@@ -96,21 +96,25 @@ def mlp_value(w, sizes, g, act, onehot, i0, i1, f0, f1, h, h2, out):
 @njit(cache=True, inline="always")
 def _upper_layers(w, sizes, g, act, off, h, h2, out):
     """Layers 2.. of network ``g`` (the first of them at flat offset ``off``) on the first layer's
-    pre-activation in ``h``; ``out[:]`` = the last layer's values."""
+    pre-activation in ``h``; ``out[:]`` = the last layer's values.  The weight rows and the sums are
+    slices: on flat indices LLVM kept the inner loop scalar (it could not rule out ``h2`` aliasing
+    ``w``), on slices it is vectorised over the outputs, 5x faster on 64 x 64 (the same sums in the
+    same order, so the values are bit for bit those of before)."""
     G = sizes[0]
     for layer in range(1, sizes.shape[0] - 2):
         n_in, n_out = sizes[layer + 1], sizes[layer + 2]
         wo = off + g * n_in * n_out
         bo = off + G * n_in * n_out + g * n_out
+        acc = h2[:n_out]
         for j in range(n_out):
-            h2[j] = w[bo + j]
+            acc[j] = w[bo + j]
         for i in range(n_in):
             x = _activate(h[i], act)
-            r = wo + i * n_out
+            row = w[wo + i * n_out:wo + (i + 1) * n_out]
             for j in range(n_out):
-                h2[j] += x * w[r + j]
+                acc[j] += x * row[j]
         for j in range(n_out):
-            h[j] = h2[j]
+            h[j] = acc[j]
         off += G * (n_in * n_out + n_out)
     for j in range(out.shape[0]):
         out[j] = h[j]

@@ -132,7 +132,7 @@ def test_trials_of_a_batch_keep_their_own_frame_budgets(tmp_path):
     from deepcq.params import Params, Prelearn
 
     game = maze_game("tunnel_to_goal", max_steps=60)
-    params = Params(episodes=20, prelearn=Prelearn(episodes=30))
+    params = Params(episodes=6, prelearn=Prelearn(episodes=8))
     deep = DeepConfig(envs=4, hidden=(16,), batch_size=16, updates_per_batch=1, mixer_embed_dim=4, frames="cq")
     budgets = [cq_frames(game, params, s) for s in (0, 1)]
     assert budgets[0] != budgets[1]

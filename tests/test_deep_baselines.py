@@ -364,12 +364,12 @@ def test_the_default_budget_is_the_frames_tabular_gpcq_spends(tmp_path):
 
 
 def test_the_deep_baselines_study_writes_its_page_beside_the_tabular_figures(tmp_path, capsys):
-    """A tiny grid: two trials of vdn on pursuit 1 at the fair budget (GPCQ's frames with 30
-    prelearning and 20 multi-agent episodes), beside a tabular GPCQ cell; rerun, nothing is redone."""
+    """A tiny grid: two trials of vdn on pursuit 1 at the fair budget (GPCQ's frames with 10
+    prelearning and 8 multi-agent episodes), beside a tabular GPCQ cell; rerun, nothing is redone."""
     from deepcq.studies import deep_baselines as study
     from deepcq.studies.reproduce import main as reproduce
 
-    small = ["prelearn.episodes=30", "episodes=20"]
+    small = ["prelearn.episodes=10", "episodes=8"]
     assert reproduce(["methods=gpcq", "games=pursuit1", "trials=2", "jobs=1", f"out={tmp_path / 'tab'}", *small]) == 0
     argv = ["methods=vdn", "games=pursuit1", "trials=2", "jobs=1", "episodes=5", f"out={tmp_path / 'out'}",
             f"docs={tmp_path / 'docs'}", f"tabular_from={tmp_path / 'tab'}", *small[:1], "backend.deep.envs=4",

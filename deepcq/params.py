@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 #: rules for the partner an agent acts on when several augmented pairs match (docs/behaviour.md 5 step 2);
 #: the position is the rule's code in the compiled loops (deepcq.tabular.kernels.RANDOM, ...)
 PARTNERS = ("random", "nearest", "significant", "experienced")
@@ -87,6 +89,24 @@ class Params:
 
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_int(prefix: str, name: str, value, lo: int, hi: int | None = None) -> int:
+    """``value`` as an int in ``lo..hi`` (``hi`` None: no bound; numpy integers too), else the one line
+    ``{prefix}{name} must be an integer in lo..hi, got value``: for checks of plain values, where
+    :class:`Checks` checks a dataclass's fields."""
+    if not (isinstance(value, (int, np.integer)) and not isinstance(value, bool)) or value < lo or (hi is not None and value > hi):
+        allowed = f"an integer in {lo}..{hi}" if hi is not None else f"an integer >= {lo}"
+        raise ValueError(f"{prefix}{name} must be {allowed}, got {value!r}")
+    return int(value)
+
+
+def check_number(prefix: str, name: str, value, lo: float, hi: float, lo_open: bool = False) -> float:
+    """``value`` as a finite float in ``[lo, hi]`` (``lo_open``: ``(lo, hi]``), else one line as :func:`check_int`'s."""
+    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and np.isfinite(value)
+    if not ok or value < lo or value > hi or (lo_open and value == lo):
+        raise ValueError(f"{prefix}{name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
+    return float(value)
 
 
 class Checks:

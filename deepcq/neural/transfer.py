@@ -65,6 +65,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -75,6 +76,7 @@ from torch import nn
 
 from deepcq import io as dio
 from deepcq.envs import mapf
+from deepcq.params import check_int, check_number
 from deepcq.envs.dynamics import joint_step_into
 
 #: mapf.observe's channels ("obstacles", "agents", "goal", "cost_to_go") and "distance": the own goal's
@@ -89,19 +91,8 @@ DEFAULT_JSON = "outputs/transfer/transfer.json"
 # ---------------------------------------------------------------- checks
 
 
-def _int(name: str, value, lo: int, hi: int | None = None) -> int:
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if not ok or value < lo or (hi is not None and value > hi):
-        allowed = f"an integer in {lo}..{hi}" if hi is not None else f"an integer >= {lo}"
-        raise ValueError(f"transfer: {name} must be {allowed}, got {value!r}")
-    return int(value)
-
-
-def _float(name: str, value, lo: float, hi: float, lo_open: bool = False) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and np.isfinite(value)
-    if not ok or value > hi or value < lo or (lo_open and value == lo):
-        raise ValueError(f"transfer: {name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
-    return float(value)
+_int = functools.partial(check_int, "transfer: ")
+_float = functools.partial(check_number, "transfer: ")
 
 
 def check_channels(channels) -> tuple[str, ...]:

@@ -94,6 +94,7 @@ docs/generalisation.md, "Coordination that transfers".
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import time
 from pathlib import Path
@@ -104,6 +105,7 @@ from torch import nn
 
 from deepcq.detector import significant, t_threshold
 from deepcq.envs import mapf
+from deepcq.params import check_int, check_number
 from deepcq.envs.dynamics import joint_step_into
 from deepcq.neural import transfer
 
@@ -129,19 +131,8 @@ def _err(message: str) -> ValueError:
     return ValueError(f"transfer_cq: {message}")
 
 
-def _int(name, value, lo, hi=None) -> int:
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if not ok or value < lo or (hi is not None and value > hi):
-        allowed = f"an integer in {lo}..{hi}" if hi is not None else f"an integer >= {lo}"
-        raise _err(f"{name} must be {allowed}, got {value!r}")
-    return int(value)
-
-
-def _float(name, value, lo, hi, lo_open=False) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and np.isfinite(value)
-    if not ok or value < lo or value > hi or (lo_open and value == lo):
-        raise _err(f"{name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
-    return float(value)
+_int = functools.partial(check_int, "transfer_cq: ")
+_float = functools.partial(check_number, "transfer_cq: ")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -109,6 +109,15 @@ def test_init_qk_is_q_k_exactly(bank, tmp_path):
         assert torch.equal(net(x), qk_net(x[:, :len(T.DEFAULT_CHANNELS)]))
 
 
+def test_epsilon_policy_is_greedy_at_zero_and_seeded(bank):
+    pre = T.Prelearned(net=T.make_net(len(D.CHANNELS), bank.radius, "mlp", 128), config=T.TransferConfig(channels=D.CHANNELS), info={})
+    pos, goals = _joint(bank.maps[0], 40, 4, 5)
+    x = D.observe(bank, np.zeros(40, dtype=np.int64), pos, goals, bank.radius).reshape(160, len(D.CHANNELS), 11, 11)
+    assert np.array_equal(D.EpsilonPolicy(pre, 0.0, 0).greedy(x), pre.greedy(x))
+    a, b = D.EpsilonPolicy(pre, 1.0, 0).greedy(x), D.EpsilonPolicy(pre, 1.0, 0).greedy(x)
+    assert np.array_equal(a, b) and len(np.unique(a)) == T.N_ACTIONS and not np.array_equal(a, pre.greedy(x))
+
+
 def test_command_writes_only_its_json(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert D.main(["--method", "vdn", "--frames", "200", "--maps", "2", "--agents", "2", "--envs", "2",
@@ -118,6 +127,7 @@ def test_command_writes_only_its_json(tmp_path, monkeypatch, capsys):
     rec = json.loads((tmp_path / "out/deep.json").read_text())
     assert rec["config"]["method"] == "vdn" and rec["train"]["frames"] >= 200 and rec["eval"]["maps"] == 2
     assert set(rec["eval"]["net"]) >= {"csr", "agent_success", "soc_ratio", "collisions"}
+    assert rec["eval_epsilon"]["epsilon"] == 0.05 and rec["eval_epsilon"]["maps"] == 2
     assert "wrote out/deep.json" in capsys.readouterr().out
 
 

@@ -430,19 +430,42 @@ def train(cfg: DeepConfig, maps: transfer.MapBank | None = None, log_every: int 
     return Trained(policy=_policy(net, cfg, info), mixer=mixer, config=cfg, info=info)
 
 
+class EpsilonPolicy:
+    """``policy`` acting epsilon-greedily (a uniform action with probability ``epsilon`` per agent and
+    step, from a seeded Generator): the deterministic greedy policy repeats a bump or a step back and
+    forth until the cap, and this measures how much of the failure is such a tie."""
+
+    def __init__(self, policy: transfer.Prelearned, epsilon: float, seed: int):
+        self.net, self.config, self.info = policy.net, policy.config, policy.info
+        self.policy, self.epsilon = policy, _float("eval_epsilon", epsilon, 0.0, 1.0)
+        self.rng = np.random.default_rng([seed, 53])
+
+    def greedy(self, x: np.ndarray) -> np.ndarray:
+        a = self.policy.greedy(x)
+        explore = self.rng.random(len(a)) < self.epsilon
+        return np.where(explore, self.rng.integers(0, transfer.N_ACTIONS, size=len(a)), a)
+
+
 # ---------------------------------------------------------------- the command
 
 
-def study(cfg: DeepConfig, eval_maps: int = 128, episode_seed: int = 0, log_every: int = 0, out=None) -> dict:
+def study(cfg: DeepConfig, eval_maps: int = 128, episode_seed: int = 0, log_every: int = 0, out=None,
+          eval_epsilon: float = 0.0) -> dict:
     """Train, then evaluate greedily on ``eval_maps`` held-out maps with :func:`transfer.evaluate_multi`
-    (the same episodes as the independent ``Q_k`` row)."""
+    (the same episodes as the independent ``Q_k`` row); with ``eval_epsilon`` > 0 also epsilon-greedily."""
     eval_maps = _int("eval_maps", eval_maps, 1, mapf.HELD_OUT_START)
+    eval_epsilon = _float("eval_epsilon", eval_epsilon, 0.0, 1.0)
     held = mapf.map_seeds("held_out", eval_maps)
     mapf.check_disjoint(mapf.map_seeds("train", cfg.maps), held)
     tr = train(cfg, log_every=log_every, out=out)
     ev = transfer.evaluate_multi(tr.policy, cfg.kind, cfg.size, held, cfg.n_agents, episode_seed, planner_too=False)
-    return {"config": dataclasses.asdict(cfg), "channels": list(CHANNELS), "train": tr.info,
-            "held_out_maps": [int(held[0]), int(held[-1])], "eval": ev, "torch_threads": 1, "trained": tr}
+    result = {"config": dataclasses.asdict(cfg), "channels": list(CHANNELS), "train": tr.info,
+              "held_out_maps": [int(held[0]), int(held[-1])], "eval": ev, "torch_threads": 1, "trained": tr}
+    if eval_epsilon > 0:
+        result["eval_epsilon"] = {"epsilon": eval_epsilon, **transfer.evaluate_multi(
+            EpsilonPolicy(tr.policy, eval_epsilon, cfg.seed), cfg.kind, cfg.size, held, cfg.n_agents, episode_seed,
+            planner_too=False)}
+    return result
 
 
 def table(result: dict) -> list[str]:
@@ -456,7 +479,11 @@ def table(result: dict) -> list[str]:
             f"episode seed {ev['episode_seed']}:",
             f"{'CSR':>6} {'agent':>6} {'SoC/LB':>7} {'solved':>7} {'collisions':>10} {'wall s':>7}",
             f"{s['csr']:>6.3f} {s['agent_success']:>6.3f} {s['soc_ratio']:>7.3f} {s['soc_ratio_solved']:>7.3f} "
-            f"{s['collisions']:>10.1f} {ev['net_s']:>7.1f}"]
+            f"{s['collisions']:>10.1f} {ev['net_s']:>7.1f}"] + (
+        [f"epsilon {result['eval_epsilon']['epsilon']} on every step, the same episodes:",
+         "{csr:>6.3f} {agent_success:>6.3f} {soc_ratio:>7.3f} {soc_ratio_solved:>7.3f} {collisions:>10.1f}".format(
+             **result["eval_epsilon"]["net"]) + f" {result['eval_epsilon']['net_s']:>7.1f}"]
+        if "eval_epsilon" in result else [])
 
 
 def main(argv=None) -> int:
@@ -483,6 +510,8 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=transfer._number("--lr"), default=d.lr, help="Adam step size [%(default)s]")
     ap.add_argument("--eps-start", type=transfer._number("--eps-start"), default=d.eps_start,
                     help="epsilon at the start [%(default)s]")
+    ap.add_argument("--eval-epsilon", type=transfer._number("--eval-epsilon"), default=0.05,
+                    help="also evaluate with this epsilon on every step (0: greedy only) [%(default)s]")
     ap.add_argument("--seed", type=transfer._positive("--seed", 0), default=d.seed, help="seed [%(default)s]")
     ap.add_argument("--eval-maps", type=transfer._positive("--eval-maps"), default=128, help="held-out maps [%(default)s]")
     ap.add_argument("--episode-seed", type=transfer._positive("--episode-seed", 0), default=0,
@@ -499,7 +528,7 @@ def main(argv=None) -> int:
         if cfg.init_qk is not None:
             agent_net(cfg)  # a bad checkpoint fails here, before the maps are built
         t0 = time.perf_counter()
-        result = study(cfg, args.eval_maps, args.episode_seed, args.log_every)
+        result = study(cfg, args.eval_maps, args.episode_seed, args.log_every, eval_epsilon=args.eval_epsilon)
         result["wall_s"] = time.perf_counter() - t0
     except ValueError as exc:
         ap.exit(2, f"{ap.prog}: error: {exc}\n")

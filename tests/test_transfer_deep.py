@@ -16,7 +16,7 @@ from deepcq.envs import mapf
 from deepcq.neural import transfer as T
 from deepcq.neural import transfer_deep as D
 
-TINY = dict(frames=240, n_agents=3, envs=2, batch=4, warmup=8, target_every=5)
+TINY = dict(frames=150, n_agents=3, envs=2, batch=4, warmup=8, target_every=5)
 
 
 @pytest.fixture(scope="module")

@@ -159,19 +159,52 @@ def _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_t
 
 
 @njit(cache=True)
-def _loss_slopes(q, off_rows, a, y, weight, huber, dq):
-    """``dq`` := d(weight * sum of losses) / d outputs (zero but at the taken actions); ``off_rows``:
-    the samples' offsets added to the outputs first (empty: none)."""
+def _loss_slopes(q, where, off_rows, a, y, weight, huber, dq):
+    """``dq`` := d(weight * sum of losses) / d outputs (zero but at the taken actions), sample ``m``'s
+    outputs being row ``where[m]`` of ``q``; ``off_rows``: the samples' offsets added to the outputs
+    first (empty: none)."""
     M = a.shape[0]
     for m in range(M):
         for j in range(4):
             dq[m, j] = np.float32(0.0)
-        pred = q[m, a[m]] + off_rows[m, a[m]] if off_rows.shape[0] == M else q[m, a[m]]
+        u = where[m]
+        pred = q[u, a[m]] + off_rows[m, a[m]] if off_rows.shape[0] == M else q[u, a[m]]
         err = pred - y[m]
         if huber:
             dq[m, a[m]] = weight * min(max(err, np.float32(-1.0)), np.float32(1.0))
         else:
             dq[m, a[m]] = weight * err + weight * err
+
+
+@njit(cache=True)
+def _unique_rows(first, second, stride, slot, u_first, u_second, where):
+    """The distinct inputs ``(first[m], second[m])`` of a minibatch in order of first appearance into
+    ``u_first``/``u_second``, ``where[m]`` := the row of sample ``m``; returns their number.  ``slot``
+    (``-1`` at every key ``first * stride + second``) is left as it was found."""
+    U = 0
+    for m in range(first.shape[0]):
+        key = first[m] * stride + second[m]
+        if slot[key] < 0:
+            slot[key] = U
+            u_first[U], u_second[U] = first[m], second[m]
+            U += 1
+        where[m] = slot[key]
+    for u in range(U):
+        slot[u_first[u] * stride + u_second[u]] = -1
+    return U
+
+
+@njit(cache=True)
+def _row_slopes(dq, where, U, out):
+    """``out[u]`` := the sum of the sample slopes ``dq[m]`` of the samples at row ``u`` (``where[m] == u``), in
+    sample order: the network is one function of its input, so the samples that share an input share
+    its forward pass, and the backward pass is linear in the slopes (one backward row per input)."""
+    for u in range(U):
+        for j in range(4):
+            out[u, j] = np.float32(0.0)
+    for m in range(where.shape[0]):
+        for j in range(4):
+            out[where[m], j] += dq[m, j]
 
 
 @njit(cache=True)
@@ -198,6 +231,10 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
     row_grad = np.zeros((cap1, 4), np.float32)
     touched = np.zeros(cap1, np.bool_)
     rows_hit = np.empty(n * M, np.int64)
+    slot = np.full(n_states * n_states, -1, np.int64)
+    u_sk, u_sl, where = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
+    no_second = np.zeros(M, np.int64)
+    dq = np.empty((M, 4), np.float32)
     huber = ip[HUBER] != 0
     b1, b2 = hp[BETA1], hp[BETA2]
     for b in range(B):
@@ -221,12 +258,13 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                 r[m], term[m] = baf[g, m, 0], baf[g, m, 1]
             _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
                      q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y)
-            q = _trunk_forward(t_w, t_sizes, toffs, act, sk, sl, n_states, z, h)
+            U = _unique_rows(sk, sl, n_states, slot, u_sk, u_sl, where)
+            q = _trunk_forward(t_w, t_sizes, toffs, act, u_sk[:U], u_sl[:U], n_states, z, h)
             for m in range(M):
                 for j in range(4):
                     off_rows[m, j] = off[b, row[m], j]
-            dq = _block(d, Lt - 1, M, 4)
-            _loss_slopes(q, off_rows, a, y, inv * np.float32(1.0 if valid_aug[g] else 0.0), huber, dq)
+            _loss_slopes(q, where, off_rows, a, y, inv * np.float32(1.0 if valid_aug[g] else 0.0), huber, dq)
+            _row_slopes(dq, where, U, _block(d, Lt - 1, U, 4))
             if ip[LEARNED]:  # the offsets' gradient: each sample's summed into its row, in sample order
                 for m in range(M):
                     rw = row[m]
@@ -238,14 +276,14 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                             row_grad[rw, j] = np.float32(0.0)
                     for j in range(4):
                         row_grad[rw, j] += dq[m, j]
-            delta = _upper_backward(t_w, t_sizes, toffs, act, M, z, h, d, t_grad)
+            delta = _upper_backward(t_w, t_sizes, toffs, act, U, z, h, d, t_grad)
             gW, _ = _layer(t_grad, t_sizes, toffs, 0)
-            for m in range(M):
+            for u in range(U):
                 for j in range(t_sizes[2]):
-                    gW[sk[m], j] += delta[m, j]
-            for m in range(M):
+                    gW[u_sk[u], j] += delta[u, j]
+            for u in range(U):
                 for j in range(t_sizes[2]):
-                    gW[n_states + sl[m], j] += delta[m, j]
+                    gW[n_states + u_sl[u], j] += delta[u, j]
             sq += _sq_norm(t_grad, t_sizes, toffs)
             if ip[WU]:
                 for m in range(M):
@@ -253,10 +291,12 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                     r[m], term[m] = bof[g, m, 0], bof[g, m, 1]
                 _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt,
                          aug_tgt, q_tgt_tab, aug_keys, aug_rows, s2, no_pairs, r, term, work, y)
-                pred = _forward(q_w, q_sizes, qoffs, act, True, feats, sk, x, z, h)
-                dq = _block(d, Lq - 1, M, 4)
-                _loss_slopes(pred, no_offsets, a, y, inv * np.float32(1.0 if valid_own[g] else 0.0), huber, dq)
-                _backward(q_w, q_sizes, qoffs, act, True, sk, x, z, h, d, q_grad)
+                U = _unique_rows(sk, no_second, 1, slot, u_sk, u_sl, where)
+                pred = _forward(q_w, q_sizes, qoffs, act, True, feats, u_sk[:U], x, z, h)
+                _loss_slopes(pred, where, no_offsets, a, y, inv * np.float32(1.0 if valid_own[g] else 0.0), huber,
+                             dq)
+                _row_slopes(dq, where, U, _block(d, Lq - 1, U, 4))
+                _backward(q_w, q_sizes, qoffs, act, True, u_sk[:U], x, z, h, d, q_grad)
                 sq += _sq_norm(q_grad, q_sizes, qoffs)
         if hp[GRAD_CLIP] > 0:  # clip_grad_norm_ over the trial's dense gradients (not the offsets')
             coef = np.float32(hp[GRAD_CLIP]) / (np.float32(math.sqrt(sq)) + np.float32(1e-6))

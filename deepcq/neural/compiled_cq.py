@@ -81,26 +81,68 @@ def _sum_squares(x):
 
 
 @njit(cache=True)
-def _sq_norm(grad, sizes, offs):
-    """Squared norm of one network's blocks of the stacked gradient ``grad``."""
+def _sum_squares_rows(x, rows, width):
+    """:func:`_sum_squares` of ``x`` (``[len(rows), width]`` flat) whose rows not in ``rows`` are zero, reading
+    only the rows in ``rows``: with ``width`` a multiple of 8 every row's elements go to the same eight
+    sums in the same order (the zeros left out add nothing), so the bits are those of the whole sum."""
+    if width % 8 != 0:
+        return _sum_squares(x)
+    a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = 0.0
+    for r in range(rows.shape[0]):
+        if not rows[r]:
+            continue
+        for i in range(r * width, (r + 1) * width, 8):
+            v0, v1, v2, v3 = np.float64(x[i]), np.float64(x[i + 1]), np.float64(x[i + 2]), np.float64(x[i + 3])
+            v4, v5, v6, v7 = np.float64(x[i + 4]), np.float64(x[i + 5]), np.float64(x[i + 6]), np.float64(x[i + 7])
+            a0 += v0 * v0
+            a1 += v1 * v1
+            a2 += v2 * v2
+            a3 += v3 * v3
+            a4 += v4 * v4
+            a5 += v5 * v5
+            a6 += v6 * v6
+            a7 += v7 * v7
+    return ((a0 + a1) + (a2 + a3)) + ((a4 + a5) + (a6 + a7))
+
+
+@njit(cache=True)
+def _sq_norm(grad, sizes, offs, rows):
+    """Squared norm of one network's blocks of the stacked gradient ``grad``, whose first layer is zero but
+    at its input rows ``rows`` (a one-hot input's rows in the minibatch)."""
     L = sizes.shape[0] - 2
     sq = 0.0
     for layer in range(L):
         n_in, n_out = sizes[layer + 1], sizes[layer + 2]
-        sq += _sum_squares(grad[offs[layer]:offs[layer] + n_in * n_out])
+        block = grad[offs[layer]:offs[layer] + n_in * n_out]
+        sq += _sum_squares_rows(block, rows, n_out) if layer == 0 else _sum_squares(block)
         sq += _sum_squares(grad[offs[L + layer]:offs[L + layer] + n_out])
     return sq
 
 
 @njit(cache=True)
-def _scale(grad, sizes, offs, c):
+def _scale(grad, sizes, offs, rows, c):
+    """``grad *= c`` on one network's blocks (the first layer's only at ``rows``: elsewhere it is zero)."""
     for layer in range(sizes.shape[0] - 2):
         gW, gb = _layer(grad, sizes, offs, layer)
         for i in range(gW.shape[0]):
+            if layer == 0 and not rows[i]:
+                continue
             for j in range(gW.shape[1]):
                 gW[i, j] *= c
         for j in range(gb.shape[0]):
             gb[j] *= c
+
+
+@njit(cache=True)
+def _adam_network(w, m, v, grad, sizes, offs, step, lr, b1, b2, eps):
+    """:func:`~deepcq.neural.compiled_dqn.adam` on one network's blocks of a stacked buffer (each element's
+    update is its own, so the bits are those of one pass over the whole buffer); run right after the
+    network's backward pass, while its weights and gradient are still in cache."""
+    L = sizes.shape[0] - 2
+    for layer in range(L):
+        for lo, size in ((offs[layer], sizes[layer + 1] * sizes[layer + 2]), (offs[L + layer], sizes[layer + 2])):
+            hi = lo + size
+            adam(w[lo:hi], m[lo:hi], v[lo:hi], grad[lo:hi], step, lr, b1, b2, eps)
 
 
 @njit(cache=True)
@@ -235,6 +277,7 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
     u_sk, u_sl, where = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
     no_second = np.zeros(M, np.int64)
     dq = np.empty((M, 4), np.float32)
+    t_rows, q_rows = np.zeros((n, t_sizes[1]), np.bool_), np.zeros((n, q_sizes[1]), np.bool_)
     huber = ip[HUBER] != 0
     b1, b2 = hp[BETA1], hp[BETA2]
     for b in range(B):
@@ -284,7 +327,10 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
             for u in range(U):
                 for j in range(t_sizes[2]):
                     gW[n_states + u_sl[u], j] += delta[u, j]
-            sq += _sq_norm(t_grad, t_sizes, toffs)
+            for u in range(U):
+                t_rows[k, u_sk[u]] = True
+                t_rows[k, n_states + u_sl[u]] = True
+            sq += _sq_norm(t_grad, t_sizes, toffs, t_rows[k])
             if ip[WU]:
                 for m in range(M):
                     sk[m], a[m], s2[m] = boi[g, m, 0], boi[g, m, 1], boi[g, m, 2]
@@ -297,16 +343,24 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                              dq)
                 _row_slopes(dq, where, U, _block(d, Lq - 1, U, 4))
                 _backward(q_w, q_sizes, qoffs, act, True, u_sk[:U], x, z, h, d, q_grad)
-                sq += _sq_norm(q_grad, q_sizes, qoffs)
+                for u in range(U):
+                    q_rows[k, u_sk[u]] = True
+                sq += _sq_norm(q_grad, q_sizes, qoffs, q_rows[k])
+        coef = np.float32(1.0)
         if hp[GRAD_CLIP] > 0:  # clip_grad_norm_ over the trial's dense gradients (not the offsets')
             coef = np.float32(hp[GRAD_CLIP]) / (np.float32(math.sqrt(sq)) + np.float32(1e-6))
+        for k in range(n):  # then Adam on the trial's networks
+            stacked_offsets(t_sizes, b * n + k, toffs)
             if coef < 1.0:
-                for k in range(n):
-                    stacked_offsets(t_sizes, b * n + k, toffs)
-                    _scale(t_grad, t_sizes, toffs, coef)
-                    if ip[WU]:
-                        stacked_offsets(q_sizes, b * n + k, qoffs)
-                        _scale(q_grad, q_sizes, qoffs, coef)
+                _scale(t_grad, t_sizes, toffs, t_rows[k], coef)
+            _adam_network(t_w, t_m, t_v, t_grad, t_sizes, toffs, step, hp[LR], b1, b2, hp[ADAM_EPS])
+            t_rows[k, :] = False
+            if ip[WU]:
+                stacked_offsets(q_sizes, b * n + k, qoffs)
+                if coef < 1.0:
+                    _scale(q_grad, q_sizes, qoffs, q_rows[k], coef)
+                _adam_network(q_w, q_m, q_v, q_grad, q_sizes, qoffs, step, hp[WU_LR], b1, b2, hp[ADAM_EPS])
+                q_rows[k, :] = False
         if ip[LEARNED]:  # SparseAdam on the rows the trial's samples touched (RowAdam's order of operations)
             step_size = hp[OFFSET_LR] * math.sqrt(1.0 - b2**off_step) / (1.0 - b1**off_step)
             neg = np.float32(-step_size)
@@ -322,9 +376,6 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                     off_m[b, rw, j] = old_m + up_m
                     off_v[b, rw, j] = old_v + up_v
                     off[b, rw, j] += neg * ((up_m + old_m) / (np.float32(math.sqrt(up_v + old_v)) + eps))
-    adam(t_w, t_m, t_v, t_grad, step, hp[LR], b1, b2, hp[ADAM_EPS])
-    if ip[WU]:
-        adam(q_w, q_m, q_v, q_grad, step, hp[WU_LR], b1, b2, hp[ADAM_EPS])
     flat_off, flat_off_tgt = off.reshape(-1), off_tgt.reshape(-1)
     if not ip[HARD]:
         _lerp(t_tgt, t_w, hp[TAU])

@@ -175,9 +175,11 @@ def cq_segments(
     v2 = np.empty(4, np.float32)
     n = pos.shape[1]
     scratch = loop_scratch(n)
+    fresh = np.zeros((n, q.shape[2]), np.bool_)  # q[b, k, s] is Q_k(s) of this call's weights
     for b in range(pos.shape[0]):
         if status[b] == FINISHED or status[b] == SEGMENT:
             continue
+        fresh[:] = False
         status[b] = _cq_segment_loop(
             nbr, cell_rc, height, width, starts, goals, target, random_placement, rewards, max_steps,
             sw_greedy, sw_pessimistic, sw_break_deadlock, sw_update_unaugmented, epsilon, t_crit, end_episode,
@@ -189,6 +191,7 @@ def cq_segments(
             rep_aug[b * n: (b + 1) * n], rep_aug_n[b * n: (b + 1) * n], rep_own[b * n: (b + 1) * n],
             rep_own_n[b * n: (b + 1) * n],
             out_steps[b], out_truncated[b], out_collisions[b], out_returns[b], out_aug[b], scratch, h, h2, v, v2,
+            fresh,
         )
 
 
@@ -217,7 +220,7 @@ def _cq_segment_loop(
         w2_keys, w2_rows, w2_buf, w2_n, w2_used, ep, pos, active, prev_s, ret, rng,
         act, onehot, own, other, g0, q_w, q_sizes, t_w, t_tgt_w, t_sizes, offsets, off_tgt, aug_tgt,
         rep_aug, rep_aug_n, rep_own, rep_own_n,
-        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, h, h2, v, v2,
+        out_steps, out_truncated, out_collisions, out_returns, out_aug, scratch, h, h2, v, v2, fresh,
 ):
     n = pos.shape[0]
     n_states = q.shape[1]
@@ -236,8 +239,10 @@ def _cq_segment_loop(
             if not playing(k, active, acted, n_match, actions):
                 continue
             find_matches(k, s, aug_keys, aug_rows, aug_state_n, n_states, n_match, match_agent, match_row)
-            if sw_update_unaugmented:  # Q_k is trained: its value now (also what a new pair copies)
+            if sw_update_unaugmented and not fresh[k, s[k]]:  # Q_k is trained: its value now (also what a new
+                # pair copies), once a call per state (the weights change only between calls)
                 _q_value(q_w, q_sizes, g0 + k, act, onehot, own, k, s[k], h, h2, q[k, s[k]])
+                fresh[k, s[k]] = True
             for m in range(n_match[k]):
                 row = match_row[k, m]
                 _trunk_value(t_w, t_sizes, g0 + k, act, onehot, own, other, n_states, k, s[k], s[match_agent[k, m]],

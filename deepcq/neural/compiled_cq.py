@@ -15,7 +15,10 @@ gradient-norm clipping per trial (``clip_grad_norm_``'s rule), Adam (torch's def
 Each network's arithmetic reads only its own trial's arrays (its minibatch, its trial's offsets and
 pair table, its trial's sum of losses for the mean and the clipping norm), so a trial's records do
 not depend on its batch.  The forward and backward passes are compiled_dqn's (:func:`_upper_forward`,
-:func:`_upper_backward`, BLAS through ``np.dot``), the same arithmetic as torch to float rounding.
+:func:`_upper_backward`, BLAS through ``np.dot``), run once per distinct input of a minibatch (the
+samples' output slopes summed per input: on ISR 32 samples are some 7 distinct pairs for the trunk
+and 17 states for ``Q_k``), the same arithmetic as torch to float rounding.  Each trial's networks
+take their Adam step right after its backward passes and clipping, while they are in cache.
 Covered: one-hot features on the CPU (``MLPConfig`` refuses the rest in one line).
 """
 

@@ -34,6 +34,24 @@ the unit of ``Q_k``'s frames and of the CQ phase's acted steps.  ``--init-qk`` s
 network from a prelearned ``Q_k``: its weights are copied and the agents channel's input weights start
 at 0, so the untrained network is ``Q_k`` exactly (tested).
 
+Measured (maze 20 x 20, 8 agents, the 128 held-out episodes of the independent ``Q_k`` row; CSR /
+per-agent success, greedy; docs/generalisation.md has the commands, the epsilon rows and the rest):
+
+=============================================  ===============  =============
+run                                             agent-steps      CSR / agent
+=============================================  ===============  =============
+IQL from scratch                                4,864,000        0.070 / 0.600
+VDN from scratch                                4,864,000        0.008 / 0.414
+IQL, VDN, QMIX from scratch                     1,000,000        0.000 / 0.281, 0.017, 0.018
+IQL, VDN from ``Q_k`` (``--init-qk``)           3.84 M + 1 M     0.000 / 0.134, 0.062
+independent greedy ``Q_k`` (transfer.py)        3.84 M           0.023 / 0.541
+CQ frozen, greedy (transfer_cq.py)              3.84 M + <=1 M   0.125 / 0.661
+=============================================  ===============  =============
+
+QMIX's mixer saturates under these all-negative team returns (about -80 at gamma 0.9): in a
+diagnostic run every ELU input of the mixer was below -3 and ``dQ_tot / dQ_k`` about 1e-5, so the
+agents' network learns almost nothing.
+
 Evaluation: greedy, no learning, through :func:`transfer.evaluate_multi` itself, so the episodes
 (``mapf.place`` with episode seed 0 on the held-out maps) and the stepping are those of the
 independent ``Q_k`` row.  Same seed, same network (one torch thread, one numpy Generator).
@@ -494,8 +512,9 @@ def main(argv=None) -> int:
                     "channel) trained on multi-agent episodes of the mapf family's training maps under the project's "
                     "rules, for a budget of agent-steps, then run greedily on held-out maps (the episodes of "
                     "transfer.evaluate_multi). Prints the table; writes only the JSON that --json names "
-                    f"(default {DEFAULT_JSON}). One torch thread. Measured on one shared core: about 3 to 5 minutes "
-                    "per million agent-steps (QMIX slowest), plus 10 s for the maps and 10-20 s for the evaluation.")
+                    f"(default {DEFAULT_JSON}). One torch thread. Measured on one shared core (load 2 to 4): 2 to 6 "
+                    "minutes of training per million agent-steps (VDN fastest, IQL slowest; IQL at 4,864,000: "
+                    "20 minutes), plus 5-15 s for the maps and 10-45 s for the evaluations.")
     ap.add_argument("--method", default=d.method, choices=METHODS, help="the learner [%(default)s]")
     ap.add_argument("--frames", type=transfer._positive("--frames"), default=d.frames,
                     help="budget in agent-steps [%(default)s]")

@@ -60,8 +60,8 @@ Measured figures and commands: docs/generalisation.md, "Deep baselines on the fa
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
+import functools
 import sys
 import time
 from pathlib import Path
@@ -71,6 +71,7 @@ import torch
 from torch import nn
 
 from deepcq.envs import mapf
+from deepcq.params import check_int, check_number
 from deepcq.envs.dynamics import joint_step_into
 from deepcq.neural import transfer
 
@@ -85,19 +86,8 @@ def _err(message: str) -> ValueError:
     return ValueError(f"transfer_deep: {message}")
 
 
-def _int(name, value, lo, hi=None) -> int:
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if not ok or value < lo or (hi is not None and value > hi):
-        allowed = f"an integer in {lo}..{hi}" if hi is not None else f"an integer >= {lo}"
-        raise _err(f"{name} must be {allowed}, got {value!r}")
-    return int(value)
-
-
-def _float(name, value, lo, hi, lo_open=False) -> float:
-    ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) and np.isfinite(value)
-    if not ok or value > hi or value < lo or (lo_open and value == lo):
-        raise _err(f"{name} must be a number in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
-    return float(value)
+_int = functools.partial(check_int, "transfer_deep: ")
+_float = functools.partial(check_number, "transfer_deep: ")
 
 
 @dataclasses.dataclass(frozen=True)

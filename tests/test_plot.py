@@ -54,8 +54,6 @@ def test_two_runs_give_two_labelled_curves_and_a_welch_table(two_runs, tmp_path)
     assert rows[0]["mean"] == pytest.approx(pooled.mean())
     assert mpimg.imread(out).shape[2] in (3, 4)
     # the figure holds one line per run (and nothing else but bands)
-    import matplotlib.pyplot as plt
-
     captured = drawn(lambda: plot.plot(runs, tmp_path / "again.png", block=20))
     assert captured["lines"] == ["method=cq", "method=gpcq"]
     assert captured["ylabel"] == "mean steps per episode, blocks of 20 episodes"

@@ -107,7 +107,6 @@ def build_batch(game: Game, method: Method, params: Params, seeds: list[int], co
     ``pres`` / ``nets``: one per trial, or one shared by all; prelearned here with each trial's seed
     when not given.  The multi-agent phase of a trial then depends only on its prelearned networks
     and its seed (its own random stream)."""
-    from deepcq.neural.batched import BatchedCQ
     from deepcq.neural.learner import setup_torch
 
     if pres is None:
@@ -117,8 +116,10 @@ def build_batch(game: Game, method: Method, params: Params, seeds: list[int], co
                 for s, p in zip(seeds, pres if len(pres) == len(seeds) else pres * len(seeds))]
     device = setup_torch(config, seeds[0])
     if config.engine == "compiled":  # the training step in numba (deepcq.neural.compiled_cq)
-        from deepcq.neural.compiled_cq import CompiledCQ as BatchedCQ
-    return BatchedCQ(game, method, params, config, pres, nets, seeds, device), nets
+        from deepcq.neural.compiled_cq import CompiledCQ as batch_class
+    else:
+        from deepcq.neural.batched import BatchedCQ as batch_class
+    return batch_class(game, method, params, config, pres, nets, seeds, device), nets
 
 
 def run_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,

@@ -335,12 +335,20 @@ class BatchedCQ(TrialBatch):
             nxt = torch.where(use_aug, aug_next.max(dim=2).values, nxt)
         return r + self.params.gamma * (1.0 - term) * nxt, use_aug
 
+    def draw_minibatches(self) -> None:
+        """Every network's minibatch of augmented transitions and, under wU, of ``Q_k``'s own (its
+        ``n_pre`` prelearning ones first), into ``batch_*``/``valid_*``, from the trials' streams."""
+        cfg, n, M = self.cfg, self.n, self.cfg.batch_size
+        kernels.sample(self.rng, n, max(cfg.warmup, M), self.rep_aug, self.rep_aug_n, self.pre, self.pre_n, 0, self.cap,
+                       self.batch_aug_i, self.batch_aug_f, self.valid_aug)
+        if self.wu:
+            kernels.sample(self.rng, n, max(cfg.warmup, M - self.n_pre), self.rep_own, self.rep_own_n, self.pre,
+                           self.pre_n, self.n_pre, 0, self.batch_own_i, self.batch_own_f, self.valid_own)
+
     def train_step(self) -> None:
         cfg, gamma, n, B = self.cfg, self.params.gamma, self.n, self.B
         M = cfg.batch_size
-        sink = self.cap
-        kernels.sample(self.rng, n, max(cfg.warmup, M), self.rep_aug, self.rep_aug_n, self.pre, self.pre_n, 0, sink,
-                       self.batch_aug_i, self.batch_aug_f, self.valid_aug)
+        self.draw_minibatches()
         bi, bf = self._t(self.batch_aug_i), self._t(self.batch_aug_f)
         sk, sl, a, s2, sl2, row = bi.unbind(2)
         r, term = bf.unbind(2)
@@ -355,8 +363,6 @@ class BatchedCQ(TrialBatch):
         sse = td_loss(cfg, err).sum(1) * valid
         count = valid * M
         if self.wu:
-            kernels.sample(self.rng, n, max(cfg.warmup, M - self.n_pre), self.rep_own, self.rep_own_n, self.pre,
-                           self.pre_n, self.n_pre, 0, self.batch_own_i, self.batch_own_f, self.valid_own)
             oi, of = self._t(self.batch_own_i), self._t(self.batch_own_f)
             s, a_own, s2o = oi.unbind(2)
             r_own, term_own = of.unbind(2)

@@ -454,12 +454,8 @@ class CompiledCQ(BatchedCQ):
         self.q_tgt_tab = self.q_tgt_tab.contiguous()
 
     def train_step(self) -> None:
-        cfg, n, M = self.cfg, self.n, self.cfg.batch_size
-        kernels.sample(self.rng, n, max(cfg.warmup, M), self.rep_aug, self.rep_aug_n, self.pre, self.pre_n, 0, self.cap,
-                       self.batch_aug_i, self.batch_aug_f, self.valid_aug)
-        if self.wu:
-            kernels.sample(self.rng, n, max(cfg.warmup, M - self.n_pre), self.rep_own, self.rep_own_n, self.pre,
-                           self.pre_n, self.n_pre, 0, self.batch_own_i, self.batch_own_f, self.valid_own)
+        cfg, n = self.cfg, self.n
+        self.draw_minibatches()
         self.train_steps += 1
         off_step = 0
         if self.sparse_opt is not None:

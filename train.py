@@ -26,7 +26,7 @@ from pathlib import Path  # noqa: E402
 import hydra  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
-from deepcq.runs.cli import keep_interrupts, precheck_overrides, sweep_argv  # noqa: E402
+from deepcq.runs.cli import HELD_INTERRUPT, keep_interrupts, precheck_overrides, sweep_argv  # noqa: E402
 from deepcq.runs.sweep import print_sweep_table, summary_line  # noqa: E402
 
 CONFIG_DIR = "configs"  # next to this file (Hydra resolves config_path against it, the pre-check too)
@@ -68,7 +68,7 @@ if __name__ == "__main__":
         sys.exit(help_main(config_dir=Path(__file__).resolve().parent / CONFIG_DIR))
     keep_interrupts()
     try:
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # from here on Ctrl-C is KeyboardInterrupt
+        HELD_INTERRUPT.hold()  # until Hydra has composed the configuration (deepcq/runs/cli.py HeldInterrupt)
         argv = sweep_argv(sys.argv[1:])
         jobs = precheck_overrides(argv, Path(__file__).resolve().parent / CONFIG_DIR)
         sys.argv[1:] = argv

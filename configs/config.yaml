@@ -27,3 +27,6 @@ hydra:
     subdir: ${sweep_subdir:${env.name}}
   job:
     chdir: false
+  callbacks:
+    release_interrupt:  # Ctrl-C is held while the configuration is composed (deepcq/runs/cli.py)
+      _target_: deepcq.runs.cli.ReleaseInterrupt

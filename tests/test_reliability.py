@@ -340,3 +340,35 @@ def test_a_ctrl_c_swallowed_by_a_c_callback_is_delivered_again(monkeypatch):
                                   object=None)
     cli._redeliver_interrupt(other)
     assert shown == [other]
+
+
+def test_a_ctrl_c_while_hydra_composes_is_held_and_arrives_as_one_interrupt():
+    """Raised inside OmegaConf, a KeyboardInterrupt can turn into an AttributeError or UnboundLocalError
+    (one try in ten, measured); train.py holds Ctrl-C through the pre-check and Hydra's composition, and
+    delivers it when the configuration is whole: always KeyboardInterrupt, never another exception."""
+    import _thread
+    import signal
+    import threading
+
+    from deepcq.runs import cli
+
+    args = ["method=gpcqbd", "env=cit", "trials=8", "experiment=quick", "resume=true"]
+    config_dir = Path(__file__).resolve().parents[1] / "configs"
+    t0 = time.perf_counter()
+    cli.precheck_overrides(args, config_dir)
+    took = time.perf_counter() - t0
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        for k in range(12):  # interrupts spread over the pre-check's duration
+            cli.HELD_INTERRUPT.hold()
+            timer = threading.Timer(took * k / 12, _thread.interrupt_main)
+            timer.start()
+            cli.precheck_overrides(args, config_dir)
+            timer.join()
+            assert cli.HELD_INTERRUPT.pending
+            with pytest.raises(KeyboardInterrupt):
+                cli.ReleaseInterrupt().on_run_start(config=None)
+            assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+            assert not cli.HELD_INTERRUPT.pending
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -5,8 +5,11 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import signal
 import sys
 from pathlib import Path
+
+from hydra.experimental.callback import Callback
 
 
 def _variants(overrides: list[str]) -> list[list[str]]:
@@ -237,6 +240,45 @@ def _interrupt_main_soon() -> None:
 
     time.sleep(0.01)
     _thread.interrupt_main()
+
+
+class HeldInterrupt:
+    """``train.py``'s SIGINT handler while Hydra composes the configuration: Ctrl-C is held, and
+    delivered as KeyboardInterrupt once the configuration is whole (:class:`ReleaseInterrupt`).
+
+    Raised inside OmegaConf, a KeyboardInterrupt can leave a node half-updated; OmegaConf's clean-up
+    then fails with an AttributeError that replaces the interrupt, and the user sees a traceback instead
+    of one line (seen in CI: a resumed run stopped within its first second)."""
+
+    pending = False
+
+    def __call__(self, signum, frame) -> None:
+        self.pending = True
+
+    def hold(self) -> None:
+        signal.signal(signal.SIGINT, self)
+
+    def release(self) -> None:
+        """From here on Ctrl-C is KeyboardInterrupt; one held meanwhile is raised now."""
+        if signal.getsignal(signal.SIGINT) is self:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+
+HELD_INTERRUPT = HeldInterrupt()
+
+
+class ReleaseInterrupt(Callback):
+    """Hydra callback (``hydra.callbacks`` in configs/config.yaml): the configuration is composed, a
+    single run or a sweep's launcher may start, so Ctrl-C acts again."""
+
+    def on_run_start(self, config, **kwargs) -> None:
+        HELD_INTERRUPT.release()
+
+    def on_multirun_start(self, config, **kwargs) -> None:
+        HELD_INTERRUPT.release()
 
 
 def keep_interrupts() -> None:

@@ -138,9 +138,10 @@ def _mlp_check(cfg: dict):
 def _mlp_check_fits(game: Game, method: Method, settings) -> None:
     """Networks do not grow with the joint state space: nothing to refuse but a method the compiled
     engine does not train."""
-    if settings.engine == "compiled" and not method.prelearns:
-        raise ValueError(f"backend.engine=compiled trains the CQ family's networks only, not method {method.name}; "
-                         f"allowed with it: the CQ family (or backend.engine=torch)")
+    if settings.engine == "compiled" and method.family == "deep":
+        raise ValueError(f"backend.engine=compiled trains the CQ family's and the baselines' networks only, not "
+                         f"method {method.name}; allowed with it: the CQ family, independent, jsq, jsaq "
+                         f"(or backend.engine=torch)")
 
 
 def _mlp_prelearn(game, params, settings, seed, cache_dir, pre: Prelearned):

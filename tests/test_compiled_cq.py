@@ -158,11 +158,6 @@ def test_settings_the_engine_does_not_cover_are_one_line(kw, words):
     assert "\n" not in str(e.value) and all(w in str(e.value) for w in words), str(e.value)
 
 
-def test_a_baseline_under_the_compiled_engine_is_refused_before_anything_is_written():
-    with pytest.raises(runmod.ConfigError, match="CQ family's networks only, not method jsq"):
-        runmod.check_config(config("backend=mlp", "method=jsq", "backend.engine=compiled"))
-
-
 @pytest.mark.slow  # a subprocess (2 s); the one-line rule of train.py is pinned in test_cli.py, the message above
 def test_train_py_refuses_an_unknown_engine_in_one_line(tmp_path):
     run_dir = tmp_path / "run"

@@ -9,8 +9,9 @@ def test_the_parts_cover_every_method_on_each_of_its_backends_once():
     tabular = [m for part, m in runs if part == "tabular"]
     mlp = [m for part, m in runs if part != "tabular"]
     assert sorted(mlp) == sorted(METHODS)  # every method runs with networks
-    compiled = [m for m, o in warmup._runs("mlp-cq") if "backend.engine=compiled" in o]
-    assert len(compiled) == 1 and METHODS[compiled[0]].family != "deep"  # and the compiled CQ training step once
+    compiled = [[m for m, o in warmup._runs(part) if "backend.engine=compiled" in o] for part in ("mlp-cq", "mlp-others")]
+    # and each compiled training step once: the CQ family's, the baselines'
+    assert [[METHODS[m].family for m in ms] for ms in compiled] == [["cq"], ["jsq"]]
     assert sorted(tabular) == sorted(m for m, spec in METHODS.items() if spec.family != "deep")
     halves = [p for half in warmup.HALVES for p in half.split(",")]
     assert sorted(halves) == sorted(warmup.PARTS)

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from deepcq.neural.config import MLPConfig
 
-_BACKEND = ("PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq",
-            "build_batch", "prelearned_nets", "cached_prelearned_nets")
+_BACKEND = ("PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "build_baseline_batch", "run_deep_batch",
+            "build_cq", "build_batch", "prelearned_nets", "cached_prelearned_nets")
 __all__ = ["MLPConfig", *_BACKEND]
 
 

@@ -22,8 +22,8 @@ from deepcq.results import Prelearned, TrialResult
 from deepcq.checkpoint import NO_SLOT, Slot
 from deepcq.tabular.learner import prelearn
 
-__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "run_deep_batch", "build_cq",
-           "build_batch", "prelearned_nets", "cached_prelearned_nets"]
+__all__ = ["PrelearnedNets", "run_trial", "run_batch", "run_baseline_batch", "build_baseline_batch", "run_deep_batch",
+           "build_cq", "build_batch", "prelearned_nets", "cached_prelearned_nets"]
 
 
 @dataclasses.dataclass
@@ -138,13 +138,23 @@ def run_baseline_batch(game: Game, method: Method, params: Params, seeds: list[i
                        episodes: int | None = None, progress=None, slot: Slot = NO_SLOT):
     """The trials ``seeds`` of a baseline (independent, JSQ, JSAQ) trained together; yields
     ``(i, TrialResult)`` as trial ``seeds[i]`` finishes (:class:`deepcq.neural.batched_dqn.BatchedDQN`)."""
-    from deepcq.neural.batched_dqn import MODES, BatchedDQN
+    episodes = params.budget(method.family) if episodes is None else episodes
+    learner = build_baseline_batch(game, method, params, seeds, config)
+    yield from learner.train(episodes, progress=progress, slot=slot)
+
+
+def build_baseline_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig):
+    """The batched learner of a baseline's trials ``seeds`` (:class:`deepcq.neural.batched_dqn.BatchedDQN`,
+    or its compiled training step under ``backend.engine=compiled``)."""
+    from deepcq.neural.batched_dqn import MODES
     from deepcq.neural.learner import setup_torch
 
-    episodes = params.budget(method.family) if episodes is None else episodes
+    if config.engine == "compiled":  # the training step in numba (deepcq.neural.compiled_baselines)
+        from deepcq.neural.compiled_baselines import CompiledBaselines as batch_class
+    else:
+        from deepcq.neural.batched_dqn import BatchedDQN as batch_class
     device = setup_torch(config, seeds[0])
-    learner = BatchedDQN(game, MODES[method.family], config, params.gamma, params.epsilon, seeds, device)
-    yield from learner.train(episodes, progress=progress, slot=slot)
+    return batch_class(game, MODES[method.family], config, params.gamma, params.epsilon, seeds, device)
 
 
 def run_deep_batch(game: Game, method: Method, params: Params, seeds: list[int], config: MLPConfig,

@@ -14,8 +14,8 @@ OFFSETS = ("learned", "fixed")
 DEVICES = ("cpu", "cuda")
 PRELEARN_MODES = ("dqn", "fit")
 PRELEARN_ENGINES = ("compiled", "torch")
-#: the CQ family's multi-agent training step: torch (autograd, fused Adam) or compiled (numba,
-#: deepcq.neural.compiled_cq; docs/neural.md "Compiled multi-agent engine")
+#: the multi-agent training step of the CQ family and the baselines: torch (autograd, fused Adam) or compiled
+#: (numba, deepcq.neural.compiled_cq and compiled_baselines; docs/neural.md "Compiled multi-agent engine")
 ENGINES = ("torch", "compiled")
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``);
 #: ``deep`` (the iql/vdn/qmix settings) never prelearns either
@@ -117,7 +117,7 @@ class MLPConfig:
     lazy_cache_above: int = 1024  # torch prelearning: a value cache over more states is filled on demand; baselines: values saved up to this many inputs
     offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
-    engine: str = "torch"  # the CQ family's multi-agent training step: torch, or compiled (numba; one-hot features on the CPU)
+    engine: str = "torch"  # the multi-agent training step (CQ family, baselines): torch, or compiled (numba; one-hot features on the CPU)
     batch_trials: int | None = None  # trials trained together in one process (every method); None = all trials of the run
     device: str = "cpu"  # torch device of the networks
     num_threads: int = 0  # torch.set_num_threads when > 0

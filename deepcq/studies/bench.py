@@ -261,27 +261,39 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
                                           sum(r.agent_steps for r in results), seconds, trials))
                     if opts.mlp_profile:
                         profile_rounds(game, method, params, seeds, cfg, pre, nets)
+                    if opts.mlp_stragglers:
+                        straggler_rounds(game, method, params, seeds, cfg, pre, nets, records[-1]["backend"])
             else:
-                list(run_baseline_batch(game, method, params, seeds[:2], config, episodes=WARMUP_EPISODES))
-                t0 = time.perf_counter()
-                results = [r for _, r in run_baseline_batch(game, method, params, seeds, config, episodes=episodes)]
-                seconds = time.perf_counter() - t0
-                records.append(record(m, env, "mlp", "multi", sum(r.agent_steps for r in results), seconds, trials))
+                for engine in opts.mlp_engines:
+                    cfg = dataclasses.replace(config, engine=engine)
+                    list(run_baseline_batch(game, method, params, seeds[:2], cfg, episodes=WARMUP_EPISODES))
+                    t0 = time.perf_counter()
+                    results = [r for _, r in run_baseline_batch(game, method, params, seeds, cfg, episodes=episodes)]
+                    seconds = time.perf_counter() - t0
+                    records.append(record(m, env, "mlp" if engine == "torch" else f"mlp/{engine}", "multi",
+                                          sum(r.agent_steps for r in results), seconds, trials))
+                    if opts.mlp_profile:
+                        profile_rounds(game, method, params, seeds, cfg, None, None)
+                    if opts.mlp_stragglers:
+                        straggler_rounds(game, method, params, seeds, cfg, None, None, records[-1]["backend"])
     return records
 
 
-def profile_rounds(game: Game, method, params: Params, seeds: list[int], config, pre, nets, rounds: int = 50) -> None:
-    """Where a round's time goes, in the steady state (after 50 untimed rounds): acting against training
-    (timers), and the training step's operations (``torch.profiler``), printed."""
-    import torch
-    from torch.profiler import ProfilerActivity, profile
+def _batch(game: Game, method, params: Params, seeds: list[int], config, pre, nets):
+    """The batched learner a run of ``method`` trains (the CQ family's with its prelearned ``nets``)."""
+    from deepcq.neural import build_baseline_batch, build_batch
 
-    from deepcq.neural import build_batch
+    if method.prelearns:
+        return build_batch(game, method, params, seeds, config, [pre], [nets])[0]
+    return build_baseline_batch(game, method, params, seeds, config)
 
-    learner, _ = build_batch(game, method, params, seeds, config, [pre], [nets])
-    B, n, big = len(seeds), game.n_agents, 10**6
+
+def _steady_rounds(learner, n_agents: int, rounds: int) -> tuple[float, float]:
+    """Seconds spent acting and training in ``rounds`` rounds of ``learner``, after as many untimed ones
+    (the replay filled, the compiled loops loaded)."""
+    B, big = learner.B, 10**5  # a round is train_every joint steps: far fewer episodes than this
     out = (np.zeros((B, big), np.int64), np.zeros((B, big), np.bool_), np.zeros((B, big), np.int64),
-           np.zeros((B, big, n)), np.zeros((B, big, n), np.int64))
+           np.zeros((B, big, n_agents)), np.zeros((B, big, n_agents), np.int64))
     for _ in range(rounds):
         learner.act(big, out)
         learner.train_step()
@@ -292,7 +304,33 @@ def profile_rounds(game: Game, method, params: Params, seeds: list[int], config,
         t1 = time.perf_counter()
         learner.train_step()
         acting, training = acting + t1 - t0, training + time.perf_counter() - t1
-    print(f"profile {method.name} on {game.name}, {B} trials: a round ({config.train_every} joint steps) "
+    return acting, training
+
+
+def straggler_rounds(game: Game, method, params: Params, seeds: list[int], config, pre, nets, backend: str,
+                     rounds: int = 200) -> list[float]:
+    """What a round costs when 1, 2 or 3 trials of a batch are left (the trials that have not finished when
+    the others have: a deadlocking one can hold a phase for minutes), in ms, printed and returned."""
+    costs = []
+    for k in (1, 2, 3):
+        batch = _batch(game, method, params, [seeds[0] + i for i in range(k)], config, pre, nets)
+        acting, training = _steady_rounds(batch, game.n_agents, rounds)
+        costs.append((acting + training) / rounds * 1e3)
+    print(f"stragglers {method.name} on {game.name}, {backend}: a round ({config.train_every} joint steps and a "
+          f"training step) with 1 / 2 / 3 trials left costs {' / '.join(f'{c:.2f}' for c in costs)} ms "
+          f"({rounds} rounds timed after {rounds} untimed)")
+    return costs
+
+
+def profile_rounds(game: Game, method, params: Params, seeds: list[int], config, pre, nets, rounds: int = 50) -> None:
+    """Where a round's time goes, in the steady state (after 50 untimed rounds): acting against training
+    (timers), and the training step's operations (``torch.profiler``), printed."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    learner = _batch(game, method, params, seeds, config, pre, nets)
+    acting, training = _steady_rounds(learner, game.n_agents, rounds)
+    print(f"profile {method.name} on {game.name}, {learner.B} trials: a round ({config.train_every} joint steps) "
           f"acts in {acting / rounds * 1e3:.2f} ms and trains in {training / rounds * 1e3:.2f} ms")
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         for _ in range(rounds):
@@ -434,9 +472,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--mlp-episodes", type=int, default=300, help="multi-agent episodes per mlp measurement")
     ap.add_argument("--mlp-trials", type=int, default=50, help="trials batched in each mlp measurement")
     ap.add_argument("--mlp-engines", nargs="+", default=["torch"], choices=ENGINES, metavar="ENGINE",
-                    help=f"backend.engine of each CQ-family mlp measurement ({', '.join(ENGINES)}; "
+                    help=f"backend.engine of each mlp measurement ({', '.join(ENGINES)}; "
                          "compiled is recorded as backend mlp/compiled)")
-    ap.add_argument("--mlp-profile", action="store_true", help="after each mlp CQ-family measurement, profile its rounds")
+    ap.add_argument("--mlp-profile", action="store_true", help="after each mlp measurement, profile its rounds")
+    ap.add_argument("--mlp-stragglers", action="store_true",
+                    help="after each mlp measurement, time a round with 1, 2 and 3 trials left")
     ap.add_argument("--mlp-torch-prelearning", action="store_true",
                     help="also time neural prelearning with backend.prelearn_engine=torch (the serial engine)")
     ap.add_argument("--seed", type=int, default=0)

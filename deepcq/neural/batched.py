@@ -261,8 +261,7 @@ class BatchedCQ(TrialBatch):
         """One segment of ``train_every`` joint steps of every unfinished trial."""
         g, m, cfg = self.game, self.method, self.cfg
         starts = g.starts if len(g.starts) else np.zeros(self.n, np.int64)
-        self.ep[:, kernels.EP_SEG] = 0
-        self.status[self.status != kernels.FINISHED] = GO
+        kernels.begin_round(self.ep, self.status, GO)
         opened = self.aug_used.sum()
         while True:
             kernels.cq_segments(
@@ -277,15 +276,15 @@ class BatchedCQ(TrialBatch):
                 self.qn.act_code, self.onehot, self.own_np, self.other_np, self.h_q, self.qn.numba_sizes,
                 self.h_t, self.h_tt, self.trunk.numba_sizes, self.h_off, self.h_off_tgt, self.h_aug_tgt,
                 self.rep_aug, self.rep_aug_n, self.rep_own, self.rep_own_n, *out)
-            need = self.status
-            if (need == kernels.NEED_AUG_ROWS).any():
-                self.grow_pairs()
-            if (need == kernels.NEED_W2_ROWS).any():
-                self.grow_w2()
-            grew = (need == kernels.NEED_AUG_ROWS) | (need == kernels.NEED_W2_ROWS)
-            if not grew.any():
+            needs = kernels.segment_needs(self.status)
+            if not needs:
                 break
-            self.status[grew] = GO
+            if needs & 1:
+                self.grow_pairs()
+            if needs & 2:
+                self.grow_w2()
+            need = self.status
+            self.status[(need == kernels.NEED_AUG_ROWS) | (need == kernels.NEED_W2_ROWS)] = GO
         if self.aug_used.sum() != opened or self.cfg.offset_td > 0:  # offset_td writes the offsets while acting
             self._push()
 

@@ -86,8 +86,7 @@ class BatchedDQN(TrialBatch):
     def act(self, episodes: int, out) -> None:
         g = self.game
         starts = g.starts if len(g.starts) else np.zeros(self.n, np.int64)
-        self.ep[:, kernels.EP_SEG] = 0
-        self.status[self.status != kernels.FINISHED] = GO
+        kernels.begin_round(self.ep, self.status, GO)
         kernels.base_segments(g.nbr, g.cell_rc, g.height, g.width, starts, g.goals, g.target, g.random_placement,
                               g.rewards, g.max_steps, self.mode, self.epsilon, episodes, self.cfg.train_every,
                               self.net.act_code, self.onehot, self.own_np, self.h_w, self.net.numba_sizes,

@@ -462,8 +462,10 @@ class CompiledCQ(BatchedCQ):
             self.sparse_opt.steps += 1
             off_step = self.sparse_opt.steps
         retab = self.hard and self.train_steps % cfg.target_period == 0
-        ip = np.array([self.wu, self.hard, cfg.loss == "huber", self.method.pessimistic,
-                       self.sparse_opt is not None, retab], np.int64)
+        if "_ip" not in vars(self):  # the integer settings, with RETABULATE off and on (made once: 2 us a step)
+            self._ip = [np.array([self.wu, self.hard, cfg.loss == "huber", self.method.pessimistic,
+                                  self.sparse_opt is not None, r], np.int64) for r in (0, 1)]
+        ip = self._ip[int(retab)]
         train_round(n, self.trunk.act_code, self.hp, ip, self.trunk.numba_sizes, self.qn.numba_sizes,
                     self.h_t, self.h_tt, self.h_tg, self.h_tm, self.h_tv, self.h_q, self.h_qt, self.h_qg, self.h_qm,
                     self.h_qv, self.train_steps, self.h_off, self.h_off_tgt, self.h_aug_tgt, self.h_off_m, self.h_off_v,

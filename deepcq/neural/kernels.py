@@ -45,6 +45,44 @@ RELU, TANH, ELU = 0, 1, 2
 
 
 # ---------------------------------------------------------------------------------------------
+# a round's bookkeeping, one call each: as a handful of small numpy operations it cost 30-70 us a
+# round, a third of a one-trial round's time
+
+
+@njit(cache=True)
+def begin_round(ep, status, go):
+    """Every trial's joint steps of the segment := 0; every unfinished trial's status := ``go``."""
+    for b in range(ep.shape[0]):
+        ep[b, EP_SEG] = 0
+        if status[b] != FINISHED:
+            status[b] = go
+
+
+@njit(cache=True)
+def segment_needs(status):
+    """1 if a trial's segment stopped for more pair rows (NEED_AUG_ROWS), plus 2 if one stopped for more
+    stage-2 rows (NEED_W2_ROWS); 0 when every segment ended."""
+    needs = 0
+    for b in range(status.shape[0]):
+        if status[b] == NEED_AUG_ROWS:
+            needs |= 1
+        elif status[b] == NEED_W2_ROWS:
+            needs |= 2
+    return needs
+
+
+@njit(cache=True)
+def episode_counts(ep, episodes):
+    """The trials' episodes done, summed, and how many trials have done ``episodes``."""
+    total = done = 0
+    for b in range(ep.shape[0]):
+        total += ep[b, EP_INDEX]
+        if ep[b, EP_INDEX] >= episodes:
+            done += 1
+    return total, done
+
+
+# ---------------------------------------------------------------------------------------------
 # the forward pass of one network at one input
 
 

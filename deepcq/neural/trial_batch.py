@@ -162,10 +162,13 @@ class TrialBatch:
                 self.act(episodes, out)
                 for _ in range(self.cfg.updates_per_train):
                     self.train_step()
+            total, n_done = kernels.episode_counts(self.ep, episodes)
+            if progress is not None and total > reported:
+                progress(total - reported)
+            reported = total
+            if n_done == np.count_nonzero(finished):  # no trial finished this round: nothing else changes
+                continue
             idx = self.ep[:, kernels.EP_INDEX]
-            if progress is not None and idx.sum() > reported:
-                progress(int(idx.sum() - reported))
-            reported = int(idx.sum())
             done = idx >= episodes
             for b in np.flatnonzero(done & ~finished):
                 now = time.perf_counter()

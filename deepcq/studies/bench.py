@@ -308,17 +308,30 @@ def _steady_rounds(learner, n_agents: int, rounds: int) -> tuple[float, float]:
 
 
 def straggler_rounds(game: Game, method, params: Params, seeds: list[int], config, pre, nets, backend: str,
-                     rounds: int = 200) -> list[float]:
+                     episodes: int = 300) -> list[float]:
     """What a round costs when 1, 2 or 3 trials of a batch are left (the trials that have not finished when
-    the others have: a deadlocking one can hold a phase for minutes), in ms, printed and returned."""
+    the others have: a deadlocking one can hold a phase for minutes), in ms, printed and returned.  Timed
+    in the run's own loop (``TrialBatch.train``, its bookkeeping included), from the round where the
+    trials have run ``episodes`` episodes each (the replay filled) to the first trial's end, at
+    ``2 * episodes``, divided by the rounds between."""
     costs = []
     for k in (1, 2, 3):
         batch = _batch(game, method, params, [seeds[0] + i for i in range(k)], config, pre, nets)
-        acting, training = _steady_rounds(batch, game.n_agents, rounds)
-        costs.append((acting + training) / rounds * 1e3)
+        marks, total = [], [0]
+
+        def progress(n):
+            total[0] += n
+            if total[0] >= k * episodes:
+                marks.append((time.perf_counter(), batch.train_steps))
+
+        rounds = batch.train(2 * episodes, progress=progress)
+        next(rounds)  # up to the first trial's end
+        rounds.close()
+        (t0, s0), (t1, s1) = marks[0], marks[-1]
+        costs.append((t1 - t0) / max(s1 - s0, 1) * 1e3)
     print(f"stragglers {method.name} on {game.name}, {backend}: a round ({config.train_every} joint steps and a "
           f"training step) with 1 / 2 / 3 trials left costs {' / '.join(f'{c:.2f}' for c in costs)} ms "
-          f"({rounds} rounds timed after {rounds} untimed)")
+          f"(the run's loop, from episode {episodes} of each trial to the first trial's end at {2 * episodes})")
     return costs
 
 

@@ -84,6 +84,24 @@ def interrupt_at_boundary(monkeypatch, at: int) -> list[int]:
     return seen
 
 
+def assert_resumes_mid_batch(cfg: dict, tmp_path: Path, monkeypatch, at: int = 25) -> None:
+    """``cfg`` run whole, and again stopped at boundary ``at`` (a checkpoint saved) then resumed: the
+    resumed run says so and its trial files are the whole run's, bit for bit."""
+    full = tmp_path / "full"
+    runmod.run(dict(cfg, checkpoint_every=None), full, log=quiet)
+    cut = tmp_path / "cut"
+    with monkeypatch.context() as m:
+        seen = interrupt_at_boundary(m, at)
+        with pytest.raises(SystemExit):
+            runmod.run(dict(cfg, checkpoint_every=3600.0), cut, log=quiet)
+        assert seen[0] == at
+    assert list((cut / "checkpoints").glob("*.pt"))
+    resumed = []
+    assert runmod.run(dict(cfg, resume=True, checkpoint_every=3600.0), cut, log=resumed.append)["complete"]
+    assert any(line.startswith("resuming from ") for line in resumed), resumed
+    assert_same(trial_files(cut), trial_files(full))
+
+
 CASES = {
     "tabular-gpcq": (*TAB, "method=gpcq", "trials=2", "episodes=1300"),
     "tabular-independent": (*TAB, "method=independent", "trials=1", "episodes=1300"),

@@ -17,7 +17,7 @@ from deepcq.neural.batched_dqn import MODES, BatchedDQN
 from deepcq.neural.compiled_baselines import CompiledBaselines, _distinct
 from deepcq.params import Params
 from deepcq.runs import run as runmod
-from test_checkpoints import assert_same, config, interrupt_at_boundary, quiet, trial_files
+from test_checkpoints import assert_resumes_mid_batch, config
 
 torch.set_num_threads(1)
 FAST = dict(warmup=32, batch_size=32)
@@ -83,19 +83,7 @@ def test_a_compiled_baseline_interrupted_mid_batch_resumes_to_the_uninterrupted_
     cfg = config("backend=mlp", "env=tunnel_to_goal", "experiment=quick", "max_steps=60", "backend.hidden=[16]",
                  "backend.batch_size=16", "backend.buffer_size=256", "backend.warmup=16", "progress=false",
                  "method=jsq", "trials=2", "episodes=8", "backend.engine=compiled", f"cache_dir={tmp_path / 'cache'}")
-    full = tmp_path / "full"
-    runmod.run(dict(cfg, checkpoint_every=None), full, log=quiet)
-    cut = tmp_path / "cut"
-    with monkeypatch.context() as m:
-        seen = interrupt_at_boundary(m, 25)
-        with pytest.raises(SystemExit):
-            runmod.run(dict(cfg, checkpoint_every=3600.0), cut, log=quiet)
-        assert seen[0] == 25
-    assert list((cut / "checkpoints").glob("*.pt"))
-    resumed = []
-    assert runmod.run(dict(cfg, resume=True, checkpoint_every=3600.0), cut, log=resumed.append)["complete"]
-    assert any(line.startswith("resuming from ") for line in resumed), resumed
-    assert_same(trial_files(cut), trial_files(full))
+    assert_resumes_mid_batch(cfg, tmp_path, monkeypatch)
 
 
 def test_the_deep_family_under_the_compiled_engine_is_refused_before_anything_is_written():

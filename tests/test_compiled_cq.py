@@ -15,10 +15,9 @@ from deepcq.envs.game import maze_game
 from deepcq.methods import get_method
 from deepcq.neural import MLPConfig, build_batch, prelearned_nets
 from deepcq.params import Params, Prelearn
-from deepcq.runs import run as runmod
 from deepcq.runs.rundir import config_digest, result_settings
 from deepcq.tabular.learner import prelearn
-from test_checkpoints import ROOT, assert_same, config, interrupt_at_boundary, quiet, trial_files
+from test_checkpoints import ROOT, assert_resumes_mid_batch, config
 
 torch.set_num_threads(1)
 FAST = dict(prelearn_episodes=20, warmup=32, batch_size=32)
@@ -127,19 +126,7 @@ def test_a_compiled_run_interrupted_mid_batch_resumes_to_the_uninterrupted_files
                  "backend.hidden=[16]", "backend.batch_size=16", "backend.buffer_size=256", "backend.warmup=16",
                  "progress=false", "method=gpcqwu", "trials=2", "episodes=8", "backend.engine=compiled",
                  f"cache_dir={tmp_path / 'cache'}")
-    full = tmp_path / "full"
-    runmod.run(dict(cfg, checkpoint_every=None), full, log=quiet)
-    cut = tmp_path / "cut"
-    with monkeypatch.context() as m:
-        seen = interrupt_at_boundary(m, 25)
-        with pytest.raises(SystemExit):
-            runmod.run(dict(cfg, checkpoint_every=3600.0), cut, log=quiet)
-        assert seen[0] == 25
-    assert list((cut / "checkpoints").glob("*.pt"))
-    resumed = []
-    assert runmod.run(dict(cfg, resume=True, checkpoint_every=3600.0), cut, log=resumed.append)["complete"]
-    assert any(line.startswith("resuming from ") for line in resumed), resumed
-    assert_same(trial_files(cut), trial_files(full))
+    assert_resumes_mid_batch(cfg, tmp_path, monkeypatch)
 
 
 def test_engine_torch_keeps_the_digests_and_keys_of_earlier_runs():

@@ -223,7 +223,7 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
     baselines alike, and neural prelearning (DQN, once per game, timed apart)."""
     import torch
 
-    from deepcq.neural import MLPConfig, prelearned_nets, run_baseline_batch, run_batch
+    from deepcq.neural import MLPConfig, prelearned_nets
 
     torch.set_num_threads(1)
     config = MLPConfig()
@@ -249,34 +249,31 @@ def bench_mlp(games: dict[str, Game], methods: list[str], opts: argparse.Namespa
                                                  opts.seed)
                         records.append(record(PRELEARN_METHOD + "/torch", env, "mlp", "prelearn",
                                               int(serial.steps.sum()), time.perf_counter() - t0))
-                for engine in opts.mlp_engines:  # backend.engine: the training step's engine
-                    cfg = dataclasses.replace(config, engine=engine)
-                    # a short untimed run first: one-time costs (loading compiled loops, first calls into
-                    # torch) are not part of the steady rate
-                    list(run_batch(game, method, params, seeds[:2], cfg, [pre], [nets], episodes=WARMUP_EPISODES))
-                    t0 = time.perf_counter()
-                    results = [r for _, r in run_batch(game, method, params, seeds, cfg, [pre], [nets], episodes=episodes)]
-                    seconds = time.perf_counter() - t0
-                    records.append(record(m, env, "mlp" if engine == "torch" else f"mlp/{engine}", "multi",
-                                          sum(r.agent_steps for r in results), seconds, trials))
-                    if opts.mlp_profile:
-                        profile_rounds(game, method, params, seeds, cfg, pre, nets)
-                    if opts.mlp_stragglers:
-                        straggler_rounds(game, method, params, seeds, cfg, pre, nets, records[-1]["backend"])
-            else:
-                for engine in opts.mlp_engines:
-                    cfg = dataclasses.replace(config, engine=engine)
-                    list(run_baseline_batch(game, method, params, seeds[:2], cfg, episodes=WARMUP_EPISODES))
-                    t0 = time.perf_counter()
-                    results = [r for _, r in run_baseline_batch(game, method, params, seeds, cfg, episodes=episodes)]
-                    seconds = time.perf_counter() - t0
-                    records.append(record(m, env, "mlp" if engine == "torch" else f"mlp/{engine}", "multi",
-                                          sum(r.agent_steps for r in results), seconds, trials))
-                    if opts.mlp_profile:
-                        profile_rounds(game, method, params, seeds, cfg, None, None)
-                    if opts.mlp_stragglers:
-                        straggler_rounds(game, method, params, seeds, cfg, None, None, records[-1]["backend"])
+            for engine in opts.mlp_engines:  # backend.engine: the training step's engine
+                cfg = dataclasses.replace(config, engine=engine)
+                # a short untimed run first: one-time costs (loading compiled loops, first calls into
+                # torch) are not part of the steady rate
+                list(_run_mlp(game, method, params, seeds[:2], cfg, pre, nets, WARMUP_EPISODES))
+                t0 = time.perf_counter()
+                results = [r for _, r in _run_mlp(game, method, params, seeds, cfg, pre, nets, episodes)]
+                seconds = time.perf_counter() - t0
+                records.append(record(m, env, "mlp" if engine == "torch" else f"mlp/{engine}", "multi",
+                                      sum(r.agent_steps for r in results), seconds, trials))
+                if opts.mlp_profile:
+                    profile_rounds(game, method, params, seeds, cfg, pre, nets)
+                if opts.mlp_stragglers:
+                    straggler_rounds(game, method, params, seeds, cfg, pre, nets, records[-1]["backend"])
     return records
+
+
+def _run_mlp(game: Game, method, params: Params, seeds: list[int], config, pre, nets, episodes: int):
+    """``(i, TrialResult)`` of the trials ``seeds`` of ``method`` trained as a batch (the CQ family's from
+    its prelearned ``nets``)."""
+    from deepcq.neural import run_baseline_batch, run_batch
+
+    if method.prelearns:
+        return run_batch(game, method, params, seeds, config, [pre], [nets], episodes=episodes)
+    return run_baseline_batch(game, method, params, seeds, config, episodes=episodes)
 
 
 def _batch(game: Game, method, params: Params, seeds: list[int], config, pre, nets):

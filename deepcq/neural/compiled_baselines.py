@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 from numba import njit
 
 from deepcq import numba_cache
@@ -186,8 +187,6 @@ class CompiledBaselines(BatchedDQN):
             self.h_grad = np.zeros_like(self.h_m)
 
     def drop(self, keep: np.ndarray) -> None:
-        import torch
-
         kg = torch.as_tensor((np.flatnonzero(keep)[:, None] * self.T + np.arange(self.T)).ravel())
         self.adam_m.select(kg)
         self.adam_v.select(kg)

@@ -159,16 +159,15 @@ def test_train_py_refuses_an_unknown_engine_in_one_line(tmp_path):
 def test_the_row_shortcuts_give_the_whole_computation_bit_for_bit():
     """The first layer's squared norm read on the minibatch's rows only is the whole sum's bits (the
     zero rows left out), and the distinct inputs come in order of first appearance with each sample's row."""
-    from deepcq.neural.compiled_cq import _sum_squares, _sum_squares_rows, _unique_rows
+    from deepcq.neural.compiled_cq import _distinct, _sum_squares, _sum_squares_rows
 
     rng = np.random.default_rng(3)
     rows = rng.random(86) < 0.2
     x = (rng.standard_normal((86, 64)) * rows[:, None]).astype(np.float32).ravel()
     assert _sum_squares_rows(x, rows, 64) == _sum_squares(x)
     assert _sum_squares_rows(x[:86 * 60], rows, 60) == _sum_squares(x[:86 * 60])  # width not a multiple of 8
-    first, second = np.array([3, 1, 3, 2, 1]), np.array([0, 4, 0, 0, 4])
-    slot = np.full(5 * 5, -1, np.int64)
-    u1, u2, where = np.empty(5, np.int64), np.empty(5, np.int64), np.empty(5, np.int64)
-    U = _unique_rows(first, second, 5, slot, u1, u2, where)
-    assert U == 3 and u1[:3].tolist() == [3, 1, 2] and u2[:3].tolist() == [0, 4, 0]
-    assert where.tolist() == [0, 1, 0, 2, 1] and (slot == -1).all()
+    pairs = np.array([[3, 0], [1, 4], [3, 0], [2, 0], [1, 4]])  # the trunk's (s_k, s_l) of five samples
+    distinct, where = np.empty_like(pairs), np.empty(5, np.int64)
+    U = _distinct(pairs, distinct, where)
+    assert U == 3 and distinct[:3, 0].tolist() == [3, 1, 2] and distinct[:3, 1].tolist() == [0, 4, 0]
+    assert where.tolist() == [0, 1, 0, 2, 1]

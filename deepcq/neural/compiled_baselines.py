@@ -30,9 +30,10 @@ from numba import njit
 from deepcq import numba_cache
 from deepcq.neural import kernels
 from deepcq.neural.batched_dqn import BatchedDQN
-from deepcq.neural.compiled_cq import _adam_network, _lerp, _scale, _sq_norm
-from deepcq.neural.compiled_dqn import (ADAM_EPSILON, BETAS, _block, _layer, _upper_backward, _upper_forward,
-                                        stacked_offsets, train_scratch)
+from deepcq.neural.compiled_cq import (_adam_network, _blocks_forward, _distinct, _lerp, _scale, _scatter_rows,
+                                       _sq_norm)
+from deepcq.neural.compiled_dqn import (ADAM_EPSILON, BETAS, _block, _layer, _upper_backward, stacked_offsets,
+                                        train_scratch)
 from deepcq.neural.stacked import Stacked
 
 _previous_cache = numba_cache.key_on(__name__, "deepcq.neural.compiled_dqn", "deepcq.neural.compiled_cq",
@@ -40,51 +41,6 @@ _previous_cache = numba_cache.key_on(__name__, "deepcq.neural.compiled_dqn", "de
 
 #: float settings (``hp``) of :func:`train_round`, by position
 LR, BETA1, BETA2, ADAM_EPS, GRAD_CLIP, TAU, GAMMA = range(7)
-
-
-@njit(cache=True)
-def _distinct(states, distinct, where):
-    """The distinct rows of ``states`` ``[M, blocks]`` in order of first appearance into ``distinct``,
-    ``where[m]`` := the row of sample ``m``; returns their number (a minibatch is 32 samples: a linear
-    search beats any table over a joint state space)."""
-    M, nb = states.shape
-    U = 0
-    for m in range(M):
-        found = -1
-        for u in range(U):
-            same = True
-            for i in range(nb):
-                if distinct[u, i] != states[m, i]:
-                    same = False
-                    break
-            if same:
-                found = u
-                break
-        if found < 0:
-            for i in range(nb):
-                distinct[U, i] = states[m, i]
-            found = U
-            U += 1
-        where[m] = found
-    return U
-
-
-@njit(cache=True)
-def _blocks_forward(w, sizes, offs, act, states, U, n_states, z, h):
-    """The network at the inputs ``states[:U]``: block ``i``'s one-hot input is weight row
-    ``i * n_states + states[u, i]``, the rows summed before the bias as torch's ``onehot_first`` sums
-    them.  Returns the output block ``[U, outputs]``."""
-    W, b = _layer(w, sizes, offs, 0)
-    out = _block(z, 0, U, sizes[2])
-    nb = states.shape[1]
-    for u in range(U):
-        r0 = states[u, 0]
-        for j in range(sizes[2]):
-            acc = W[r0, j]
-            for i in range(1, nb):
-                acc += W[i * n_states + states[u, i], j]
-            out[u, j] = b[j] + acc
-    return _upper_forward(w, sizes, offs, act, U, z, h)
 
 
 @njit(cache=True)
@@ -141,13 +97,7 @@ def train_round(T, n_states, act, hp, huber, copy_targets, sizes, w, wt, grad, m
                 else:
                     dq[where[k], a[k]] += weight * err + weight * err
             delta = _upper_backward(w, sizes, offs, act, U, z, h, d, grad)
-            gW, _ = _layer(grad, sizes, offs, 0)
-            for i in range(nb):
-                for u in range(U):
-                    r = i * n_states + distinct[u, i]
-                    rows[t, r] = True
-                    for j in range(sizes[2]):
-                        gW[r, j] += delta[u, j]
+            _scatter_rows(_layer(grad, sizes, offs, 0)[0], distinct, U, n_states, delta, rows[t])
             sq += _sq_norm(grad, sizes, offs, rows[t])
         coef = np.float32(1.0)
         if hp[GRAD_CLIP] > 0:  # clip_grad_norm_ over the trial's networks together

@@ -33,7 +33,7 @@ from numba import njit
 from deepcq import numba_cache
 from deepcq.neural import kernels
 from deepcq.neural.batched import BatchedCQ
-from deepcq.neural.compiled_dqn import (ADAM_EPSILON, BETAS, _backward, _block, _forward, _layer, _tabulate,
+from deepcq.neural.compiled_dqn import (ADAM_EPSILON, BETAS, _block, _forward, _layer, _tabulate,
                                         _upper_backward, _upper_forward, adam, stacked_offsets, train_scratch)
 from deepcq.neural.stacked import Stacked
 from deepcq.tabular import sparse
@@ -48,17 +48,61 @@ WU, HARD, HUBER, PESSIMISTIC, LEARNED, RETABULATE = range(6)
 
 
 @njit(cache=True)
-def _trunk_forward(w, sizes, offs, act, sk, sl, n_states, z, h):
-    """The augmented trunk at the pairs ``(sk[m], sl[m])``: its one-hot input is the weight rows ``sk`` and
-    ``n_states + sl``, summed before the bias as torch's ``onehot_first`` sums them."""
-    M = sk.shape[0]
-    W, b = _layer(w, sizes, offs, 0)
-    out = _block(z, 0, M, sizes[2])
+def _distinct(states, distinct, where):
+    """The distinct rows of ``states`` ``[M, blocks]`` in order of first appearance into ``distinct``,
+    ``where[m]`` := the row of sample ``m``; returns their number (a minibatch is 32 samples: a linear
+    search is cheaper than a table over the joint inputs)."""
+    M, nb = states.shape
+    U = 0
     for m in range(M):
-        r0, r1 = sk[m], n_states + sl[m]
+        found = -1
+        for u in range(U):
+            same = True
+            for i in range(nb):
+                if distinct[u, i] != states[m, i]:
+                    same = False
+                    break
+            if same:
+                found = u
+                break
+        if found < 0:
+            for i in range(nb):
+                distinct[U, i] = states[m, i]
+            found = U
+            U += 1
+        where[m] = found
+    return U
+
+
+@njit(cache=True)
+def _blocks_forward(w, sizes, offs, act, states, U, n_states, z, h):
+    """The network at the inputs ``states[:U]``: block ``i``'s one-hot input is weight row
+    ``i * n_states + states[u, i]``, the rows summed before the bias as torch's ``onehot_first`` sums
+    them.  Returns the output block ``[U, outputs]``."""
+    W, b = _layer(w, sizes, offs, 0)
+    out = _block(z, 0, U, sizes[2])
+    nb = states.shape[1]
+    for u in range(U):
+        r0 = states[u, 0]
         for j in range(sizes[2]):
-            out[m, j] = b[j] + (W[r0, j] + W[r1, j])
-    return _upper_forward(w, sizes, offs, act, M, z, h)
+            acc = W[r0, j]
+            for i in range(1, nb):
+                acc += W[i * n_states + states[u, i], j]
+            out[u, j] = b[j] + acc
+    return _upper_forward(w, sizes, offs, act, U, z, h)
+
+
+@njit(cache=True)
+def _scatter_rows(gW, distinct, U, n_states, delta, rows):
+    """The first layer's weight gradient of one-hot inputs: block ``i`` of input ``u`` adds its delta
+    ``delta[u]`` to row ``i * n_states + distinct[u, i]`` (block by block, inputs in order), and marks the
+    row in ``rows`` (the only rows not zero, for :func:`_sq_norm` and :func:`_scale`)."""
+    for i in range(distinct.shape[1]):
+        for u in range(U):
+            r = i * n_states + distinct[u, i]
+            rows[r] = True
+            for j in range(gW.shape[1]):
+                gW[r, j] += delta[u, j]
 
 
 @njit(cache=True)
@@ -186,7 +230,9 @@ def _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_t
             nxt[m] = max(max(row[0], row[1]), max(row[2], row[3]))
     if ip[PESSIMISTIC] and sl2.shape[0] == M:
         if not ip[HARD]:
-            tt = _trunk_forward(t_tgt, t_sizes, toffs, act, s2, sl2, n_states, zt, ht)
+            pairs = np.empty((M, 2), np.int64)
+            pairs[:, 0], pairs[:, 1] = s2, sl2
+            tt = _blocks_forward(t_tgt, t_sizes, toffs, act, pairs, M, n_states, zt, ht)
         for m in range(M):
             if term[m] != 0:
                 continue
@@ -222,24 +268,6 @@ def _loss_slopes(q, where, off_rows, a, y, weight, huber, dq):
 
 
 @njit(cache=True)
-def _unique_rows(first, second, stride, slot, u_first, u_second, where):
-    """The distinct inputs ``(first[m], second[m])`` of a minibatch in order of first appearance into
-    ``u_first``/``u_second``, ``where[m]`` := the row of sample ``m``; returns their number.  ``slot``
-    (``-1`` at every key ``first * stride + second``) is left as it was found."""
-    U = 0
-    for m in range(first.shape[0]):
-        key = first[m] * stride + second[m]
-        if slot[key] < 0:
-            slot[key] = U
-            u_first[U], u_second[U] = first[m], second[m]
-            U += 1
-        where[m] = slot[key]
-    for u in range(U):
-        slot[u_first[u] * stride + u_second[u]] = -1
-    return U
-
-
-@njit(cache=True)
 def _row_slopes(dq, where, U, out):
     """``out[u]`` := the sum of the sample slopes ``dq[m]`` of the samples at row ``u`` (``where[m] == u``), in
     sample order: the network is one function of its input, so the samples that share an input share
@@ -265,8 +293,7 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
     M = bai.shape[1]
     Lt, Lq = t_sizes.shape[0] - 2, q_sizes.shape[0] - 2
     toffs, qoffs = np.empty(2 * Lt, np.int64), np.empty(2 * Lq, np.int64)
-    x, z, h, d = work[0], work[1], work[2], work[3]
-    feats = np.zeros((1, 1), np.float32)
+    z, h, d = work[1], work[2], work[3]
     sk, sl, a = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
     s2, sl2, row = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
     r, term, y = np.empty(M, np.float32), np.empty(M, np.float32), np.empty(M, np.float32)
@@ -276,9 +303,8 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
     row_grad = np.zeros((cap1, 4), np.float32)
     touched = np.zeros(cap1, np.bool_)
     rows_hit = np.empty(n * M, np.int64)
-    slot = np.full(n_states * n_states, -1, np.int64)
-    u_sk, u_sl, where = np.empty(M, np.int64), np.empty(M, np.int64), np.empty(M, np.int64)
-    no_second = np.zeros(M, np.int64)
+    pairs, own_s = np.empty((M, 2), np.int64), np.empty((M, 1), np.int64)
+    distinct, own_u, where = np.empty((M, 2), np.int64), np.empty((M, 1), np.int64), np.empty(M, np.int64)
     dq = np.empty((M, 4), np.float32)
     t_rows, q_rows = np.zeros((n, t_sizes[1]), np.bool_), np.zeros((n, q_sizes[1]), np.bool_)
     huber = ip[HUBER] != 0
@@ -304,8 +330,9 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                 r[m], term[m] = baf[g, m, 0], baf[g, m, 1]
             _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
                      q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y)
-            U = _unique_rows(sk, sl, n_states, slot, u_sk, u_sl, where)
-            q = _trunk_forward(t_w, t_sizes, toffs, act, u_sk[:U], u_sl[:U], n_states, z, h)
+            pairs[:, 0], pairs[:, 1] = sk, sl
+            U = _distinct(pairs, distinct, where)
+            q = _blocks_forward(t_w, t_sizes, toffs, act, distinct, U, n_states, z, h)
             for m in range(M):
                 for j in range(4):
                     off_rows[m, j] = off[b, row[m], j]
@@ -323,16 +350,7 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                     for j in range(4):
                         row_grad[rw, j] += dq[m, j]
             delta = _upper_backward(t_w, t_sizes, toffs, act, U, z, h, d, t_grad)
-            gW, _ = _layer(t_grad, t_sizes, toffs, 0)
-            for u in range(U):
-                for j in range(t_sizes[2]):
-                    gW[u_sk[u], j] += delta[u, j]
-            for u in range(U):
-                for j in range(t_sizes[2]):
-                    gW[n_states + u_sl[u], j] += delta[u, j]
-            for u in range(U):
-                t_rows[k, u_sk[u]] = True
-                t_rows[k, n_states + u_sl[u]] = True
+            _scatter_rows(_layer(t_grad, t_sizes, toffs, 0)[0], distinct, U, n_states, delta, t_rows[k])
             sq += _sq_norm(t_grad, t_sizes, toffs, t_rows[k])
             if ip[WU]:
                 for m in range(M):
@@ -340,14 +358,14 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                     r[m], term[m] = bof[g, m, 0], bof[g, m, 1]
                 _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt,
                          aug_tgt, q_tgt_tab, aug_keys, aug_rows, s2, no_pairs, r, term, work, y)
-                U = _unique_rows(sk, no_second, 1, slot, u_sk, u_sl, where)
-                pred = _forward(q_w, q_sizes, qoffs, act, True, feats, u_sk[:U], x, z, h)
+                own_s[:, 0] = sk
+                U = _distinct(own_s, own_u, where)
+                pred = _blocks_forward(q_w, q_sizes, qoffs, act, own_u, U, n_states, z, h)
                 _loss_slopes(pred, where, no_offsets, a, y, inv * np.float32(1.0 if valid_own[g] else 0.0), huber,
                              dq)
                 _row_slopes(dq, where, U, _block(d, Lq - 1, U, 4))
-                _backward(q_w, q_sizes, qoffs, act, True, u_sk[:U], x, z, h, d, q_grad)
-                for u in range(U):
-                    q_rows[k, u_sk[u]] = True
+                delta = _upper_backward(q_w, q_sizes, qoffs, act, U, z, h, d, q_grad)
+                _scatter_rows(_layer(q_grad, q_sizes, qoffs, 0)[0], own_u, U, n_states, delta, q_rows[k])
                 sq += _sq_norm(q_grad, q_sizes, qoffs, q_rows[k])
         coef = np.float32(1.0)
         if hp[GRAD_CLIP] > 0:  # clip_grad_norm_ over the trial's dense gradients (not the offsets')

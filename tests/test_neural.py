@@ -392,7 +392,7 @@ def test_offset_td_is_off_by_default_and_bounded():
 
 
 @pytest.mark.slow
-def test_claim_offset_td_breaks_the_four_agent_bd_deadlocks():
+def test_claim_offset_td_breaks_the_four_agent_bd_deadlocks(tmp_path):
     """docs/scaling.md: GPCQBD with networks, 4 agents on a generated 16 x 16 maze, 20 episodes capped at
     2,000 steps: without offset_td most episodes after the first few are capped; with 0.1 few are."""
     import subprocess
@@ -400,10 +400,11 @@ def test_claim_offset_td_breaks_the_four_agent_bd_deadlocks():
 
     capped = {}
     for step in (0.0, 0.1):
-        out = pathlib.Path(f"/tmp/deepcq-bd4-{step}")
+        out = tmp_path / f"bd4-{step}"
         proc = subprocess.run([sys.executable, "train.py", "env=generated", "env.size=16", "env.n_agents=4",
                                "method=gpcqbd", "backend=mlp", "backend.prelearn_mode=fit", "backend.num_threads=1",
                                f"backend.offset_td={step}", "trials=1", "episodes=20", "prelearn.episodes=3000",
+                               "prelearn.stop=fixed", "prelearn.settle=false", "detector_radius=0",  # as docs/scaling.md
                                "max_steps=2000", "progress=false", f"hydra.run.dir={out}", "resume=false"],
                               cwd=pathlib.Path(__file__).resolve().parents[1], capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr[-2000:]

@@ -32,9 +32,9 @@ def _runs(part: str) -> list[tuple[str, list[str]]]:
 
     if part == "tabular":
         return [(m, ["backend=tabular"]) for m in BASELINES + CQ_FAMILY]
-    if part == "mlp-cq":  # and one under the compiled engine (its training step: one loop for every method)
-        return [(m, MLP) for m in CQ_FAMILY] + [("gpcqwu", [*MLP, "backend.engine=compiled"])]
-    return [(m, MLP) for m in BASELINES + DEEP] + [("jsq", [*MLP, "backend.engine=compiled"])]  # the baselines' one
+    if part == "mlp-cq":  # the default engine (compiled: one loop for every method), and one run under torch
+        return [(m, MLP) for m in CQ_FAMILY] + [("gpcqwu", [*MLP, "backend.engine=torch"])]
+    return [(m, MLP) for m in BASELINES + DEEP] + [("jsq", [*MLP, "backend.engine=torch"])]  # the baselines' one
 
 
 PARTS = ("tabular", "mlp-cq", "mlp-others")

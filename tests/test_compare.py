@@ -28,9 +28,48 @@ def test_compare_runs_both_backends_and_writes_figure_and_table(tmp_path, capsys
     row = next(line for line in page.splitlines() if line.startswith("| tunnel_to_goal | gpcq |"))
     assert row.split("|")[3].strip() == "11.3 ± 0.616"  # the thesis's Table 5.3 figure for gpcq
     assert "python -m deepcq.compare" in page
+    header = next(line for line in page.splitlines() if line.startswith("| game | method |")).split("|")
+    assert row.split("|")[header.index(" engine ")].strip() == "compiled"  # the default engine, for gpcq
     capsys.readouterr()
     assert compare.main(argv) == 0  # finished runs are read, not rerun
     assert "0 runs to do" in capsys.readouterr().out
+    # an earlier page's verdicts beside: the same page (no move), then one whose verdict was the other
+    cells = row.split("|")
+    verdict = cells[header.index(" within 10 % ")].strip().strip("*")
+    earlier = tmp_path / "earlier.md"
+    earlier.write_text(page)
+    assert compare.main([*argv, f"previous={earlier}"]) == 0
+    again = (tmp_path / "docs" / "neural_compare.md").read_text().splitlines()
+    new_row = next(line for line in again if line.startswith("| tunnel_to_goal | gpcq |")).split("|")
+    assert new_row[-3].strip() == f"{cells[header.index(' mlp / tabular ')].strip()} ({verdict})" and new_row[-2].strip() == "no"
+    cells[header.index(" within 10 % ")] = " yes " if verdict == "no" else " **no** "
+    earlier.write_text(page.replace(row, "|".join(cells)))
+    assert compare.main([*argv, f"previous={earlier}"]) == 0
+    again = (tmp_path / "docs" / "neural_compare.md").read_text().splitlines()
+    moved = next(line for line in again if line.startswith("| tunnel_to_goal | gpcq |")).split("|")[-2].strip()
+    assert moved == f"**{'yes' if verdict == 'no' else 'no'} → {verdict}**"
+
+
+def test_an_earlier_page_that_is_not_one_is_refused_in_one_line(tmp_path, capsys):
+    (tmp_path / "page.md").write_text("# not a comparison\n")
+    for path in (tmp_path / "page.md", tmp_path / "missing.md"):
+        assert compare.main([f"previous={path}", f"out={tmp_path}", f"docs={tmp_path}"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("error: previous=") and "\n" not in err
+
+
+def test_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
+    """Ctrl-C while the runs go (joblib would print its traceback): one line, exit 130; the runs keep
+    their checkpoints (docs/reliability.md) and the same command resumes them."""
+    def interrupt(*_args, **_kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(compare, "launch", interrupt)
+    argv = ["methods=gpcq", "games=tunnel_to_goal", "trials=1", "jobs=1", "tabular_from=none",
+            f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", f"cache_dir={tmp_path / 'cache'}", *TINY]
+    assert compare.main(argv) == 130
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("interrupted:") and "rerun the same command" in err and "\n" not in err
 
 
 def test_tabular_side_read_from_a_complete_reproduction_cell_of_the_same_settings(tmp_path):

@@ -15,6 +15,7 @@ from deepcq.envs.game import maze_game
 from deepcq.methods import get_method
 from deepcq.neural import MLPConfig, build_batch, prelearned_nets
 from deepcq.params import Params, Prelearn
+from deepcq.runs import run as runmod
 from deepcq.runs.rundir import config_digest, result_settings
 from deepcq.tabular.learner import prelearn
 from test_checkpoints import ROOT, assert_resumes_mid_batch, config
@@ -130,11 +131,25 @@ def test_a_compiled_run_interrupted_mid_batch_resumes_to_the_uninterrupted_files
 
 
 def test_engine_torch_keeps_the_digests_and_keys_of_earlier_runs():
-    torch_cfg, compiled = config("backend=mlp"), config("backend=mlp", "backend.engine=compiled")
+    torch_cfg, compiled = config("backend=mlp", "backend.engine=torch"), config("backend=mlp", "backend.engine=compiled")
     assert "backend.engine" not in result_settings(torch_cfg)
     assert result_settings(compiled)["backend.engine"] == "compiled"
     assert config_digest(torch_cfg) != config_digest(compiled)
     assert MLPConfig().prelearning_fields() == MLPConfig(engine="compiled").prelearning_fields()
+
+
+@pytest.mark.parametrize("overrides,engine", [(["method=gpcq"], "compiled"), (["method=gpcqwu"], "compiled"),
+                                              (["method=independent"], "compiled"), (["method=jsaq"], "compiled"),
+                                              (["method=qmix"], "torch"), (["method=iql"], "torch"),
+                                              (["method=gpcq", "backend.features=coords"], "torch"),
+                                              (["method=gpcq", "backend.engine=torch"], "torch")])
+def test_the_engine_not_typed_is_compiled_where_it_covers_the_run(overrides, engine):
+    """The default engine: compiled for the CQ family and the baselines with one-hot features, torch
+    for what it does not train; a typed engine wins; the default and the typed value share a digest."""
+    cfg = config("backend=mlp", *overrides)
+    assert cfg["backend"]["engine"] == engine
+    assert config_digest(cfg) == config_digest(config("backend=mlp", *overrides, f"backend.engine={engine}"))
+    runmod.check_config(cfg)
 
 
 @pytest.mark.parametrize("kw,words", [(dict(engine="fast"), ("backend.engine", "torch, compiled")),

@@ -43,9 +43,13 @@ def test_composed_defaults_are_the_dataclasses_defaults():
     assert {k: cfg[k] for k in top} == top
     assert cfg["prelearn"] == _as_config(Prelearn(), skip=("window",))
     assert cfg["rewards"] == DEFAULT_REWARDS
-    mlp = OmegaConf.to_container(composed("backend=mlp").backend)
+    mlp = OmegaConf.to_container(composed("backend=mlp").backend, resolve=True)
     assert mlp.pop("name") == "mlp"
-    assert mlp == _as_config(MLPConfig()) and mlp["deep"] == _as_config(DeepConfig())
+    # the one default set by the yaml: the engine, resolved from the method (gpcq: compiled), not the field's torch
+    assert mlp.pop("engine") == "compiled" and MLPConfig().engine == "torch"
+    assert mlp == {k: v for k, v in _as_config(MLPConfig()).items() if k != "engine"}
+    assert mlp["deep"] == _as_config(DeepConfig())
+    mlp["engine"] = "torch"
     assert MLPConfig.from_dict(mlp) == MLPConfig()
 
 
@@ -54,7 +58,9 @@ def test_yaml_files_carry_only_what_differs():
     assert set(main) == {"defaults", "hydra"} and main["defaults"][0] == "run_schema"
     for path in (ROOT / "configs/backend").glob("*.yaml"):
         cfg = yaml.safe_load(path.read_text())
-        assert cfg == {"defaults": [f"{path.stem}_schema"], "name": path.stem}, path
+        resolved = {"engine": "${default_engine:${method.name},${backend.features},${backend.device}}"} \
+            if path.stem == "mlp" else {}  # a default that depends on the method (docs/neural.md, "Compiled ...")
+        assert cfg == {"defaults": [f"{path.stem}_schema"], "name": path.stem, **resolved}, path
 
 
 def test_a_new_default_reaches_the_schema(monkeypatch):

@@ -5,13 +5,13 @@ from deepcq.methods import METHODS
 
 
 def test_the_parts_cover_every_method_on_each_of_its_backends_once():
-    runs = [(part, m) for part in warmup.PARTS for m, o in warmup._runs(part) if "backend.engine=compiled" not in o]
+    runs = [(part, m) for part in warmup.PARTS for m, o in warmup._runs(part) if "backend.engine=torch" not in o]
     tabular = [m for part, m in runs if part == "tabular"]
     mlp = [m for part, m in runs if part != "tabular"]
-    assert sorted(mlp) == sorted(METHODS)  # every method runs with networks
-    compiled = [[m for m, o in warmup._runs(part) if "backend.engine=compiled" in o] for part in ("mlp-cq", "mlp-others")]
-    # and each compiled training step once: the CQ family's, the baselines'
-    assert [[METHODS[m].family for m in ms] for ms in compiled] == [["cq"], ["jsq"]]
+    assert sorted(mlp) == sorted(METHODS)  # every method runs with networks, on its default engine
+    torch_engine = [[m for m, o in warmup._runs(part) if "backend.engine=torch" in o] for part in ("mlp-cq", "mlp-others")]
+    # and the torch engine's training step once where the default is compiled: the CQ family's, the baselines'
+    assert [[METHODS[m].family for m in ms] for ms in torch_engine] == [["cq"], ["jsq"]]
     assert sorted(tabular) == sorted(m for m, spec in METHODS.items() if spec.family != "deep")
     halves = [p for half in warmup.HALVES for p in half.split(",")]
     assert sorted(halves) == sorted(warmup.PARTS)

@@ -5,3 +5,6 @@
 defaults:
   - mlp_schema
 name: mlp
+# the multi-agent engine when not typed: compiled where it covers the run (the CQ family and the
+# baselines, one-hot features, on the CPU), torch otherwise (deep family, other features, a GPU)
+engine: ${default_engine:${method.name},${backend.features},${backend.device}}

@@ -17,6 +17,17 @@ PRELEARN_ENGINES = ("compiled", "torch")
 #: the multi-agent training step of the CQ family and the baselines: torch (autograd, fused Adam) or compiled
 #: (numba, deepcq.neural.compiled_cq and compiled_baselines; docs/neural.md "Compiled multi-agent engine")
 ENGINES = ("torch", "compiled")
+
+
+def default_engine(method: str, features: str, device: str) -> str:
+    """``backend.engine`` when not typed (``configs/backend/mlp.yaml``): compiled wherever it trains the
+    run (a CQ-family method or a baseline, one-hot features, on the CPU), torch otherwise (the deep
+    family, other features, a GPU).  An unknown method gets torch here and its one-line refusal later."""
+    from deepcq.methods import METHODS
+
+    m = METHODS.get(str(method))
+    covered = m is not None and m.family != "deep" and str(features) == "onehot" and str(device) == "cpu"
+    return "compiled" if covered else "torch"
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``);
 #: ``deep`` (the iql/vdn/qmix settings) never prelearns either
 MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials", "deep",
@@ -117,12 +128,15 @@ class MLPConfig:
     lazy_cache_above: int = 1024  # torch prelearning: a value cache over more states is filled on demand; baselines: values saved up to this many inputs
     offset_td: float = 0.0  # step of the tabular update applied at once to a matched pair's offset (0: none; docs/neural.md "Online offsets")
     tie_tolerance: float = 0.0  # Q_k's greedy action: the lowest within this of the maximum (0: exact argmax; docs/neural.md "Ties")
-    engine: str = "torch"  # the multi-agent training step (CQ family, baselines): torch, or compiled (numba; one-hot features on the CPU)
+    engine: str = "torch"  # the multi-agent training step (CQ family, baselines): torch, or compiled (numba; one-hot features on the CPU). Not typed: compiled where it covers the run, else torch (configs/backend/mlp.yaml)
     batch_trials: int | None = None  # trials trained together in one process (every method); None = all trials of the run
     device: str = "cpu"  # torch device of the networks
     num_threads: int = 0  # torch.set_num_threads when > 0
     deterministic: bool = True  # torch.use_deterministic_algorithms
     deep: DeepConfig = dataclasses.field(default_factory=DeepConfig)  # iql, vdn, qmix (backend.deep.*)
+
+    #: defaults ``train.py --help`` shows instead of the field's own (one set by ``configs/backend/mlp.yaml``)
+    SHOWN_DEFAULTS = {"engine": "compiled for the CQ family and the baselines (onehot, cpu), else torch"}
 
     def __post_init__(self):
         c = Checks(self, "backend.")

@@ -77,13 +77,14 @@ def keys_of(cls: type, prefix: str = "", skip: tuple = ()) -> list[tuple[str, st
     """``(key, type, default, meaning)`` of every field of ``cls`` (a dataclass field of a dataclass type
     is a group of its own, left out here)."""
     meanings = field_meanings(cls)
+    overridden = getattr(cls, "SHOWN_DEFAULTS", {})
     rows = []
     for f in dataclasses.fields(cls):
         value = _default(f)
         if f.name in skip or dataclasses.is_dataclass(value):
             continue
         tp = "list of int" if str(f.type) == "tuple" else str(f.type)
-        rows.append((prefix + f.name, tp, shown(value), meanings.get(f.name, "")))
+        rows.append((prefix + f.name, tp, overridden.get(f.name, shown(value)), meanings.get(f.name, "")))
     return rows
 
 

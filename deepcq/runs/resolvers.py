@@ -32,6 +32,13 @@ def generated_prelearn_cap(size) -> int:
     return max(10_000, 2 * int(size) ** 2)
 
 
+def default_engine(method, features, device) -> str:
+    """``backend.engine`` of a run that does not type it: :func:`deepcq.neural.config.default_engine`."""
+    from deepcq.neural.config import default_engine as engine
+
+    return engine(method, features, device)
+
+
 def run_config(root) -> dict:
     """The resolved run config of a config composed with its ``hydra`` node (that node left out)."""
     from omegaconf import OmegaConf
@@ -77,6 +84,8 @@ def register() -> None:
         OmegaConf.register_new_resolver("run_name", run_name)
     if not OmegaConf.has_resolver("generated_prelearn_cap"):
         OmegaConf.register_new_resolver("generated_prelearn_cap", generated_prelearn_cap)
+    if not OmegaConf.has_resolver("default_engine"):
+        OmegaConf.register_new_resolver("default_engine", default_engine)
     if not OmegaConf.has_resolver("run_dir"):
         OmegaConf.register_new_resolver("run_dir", run_dir)
         OmegaConf.register_new_resolver("sweep_subdir", sweep_subdir)

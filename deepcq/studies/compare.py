@@ -38,8 +38,8 @@ from deepcq import io as dio
 from deepcq.studies.claims import MIN_STEPS, thesis_tables
 from deepcq.runs.rundir import run_name
 from deepcq.studies.pages import Key, defaults, key_help, print_help, wants_help
-from deepcq.studies.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, TAG_RULE, cell_config, cell_tag, is_done,
-                                      is_tagged, launch, launcher_keys, make_executor, parse_grid_args, result_view,
+from deepcq.studies.reproduce import (GAMES, MAZES, PURSUIT_MAX_STEPS, TAG_RULE, cell_config, cell_tag, interruptible,
+                                      is_done, is_tagged, launch, launcher_keys, make_executor, parse_grid_args, result_view,
                                       seed_of, tagged)
 
 COMPARED = ("tabular", "mlp")  # the backends compared (deepcq.backends.BACKENDS has them all)
@@ -209,11 +209,17 @@ def write_docs(args: dict) -> Path:
               f"the trials of each backend ({BOOTSTRAP:,} resamples). Truncated: share of the last 100 episodes "
               "capped, tabular / mlp. Prelearning: the mlp run's `backend.prelearn_engine` (runs made before the "
               "setting existed used the torch engine, the only one then: rerun them with "
-              "`backend.prelearn_engine=torch`). Ties: its `backend.tie_tolerance` (0: `Q_k`'s exact argmax; "
-              "docs/neural.md, \"Ties\").", "",
-              "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
-              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning | ties |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "`backend.prelearn_engine=torch`). Engine: its `backend.engine` (the multi-agent training step; runs made "
+              "before the setting existed used torch). Ties: its `backend.tie_tolerance` (0: `Q_k`'s exact argmax; "
+              "docs/neural.md, \"Ties\")."]
+    previous = read_previous(args["previous"]) if args.get("previous") else None
+    if previous is not None:
+        lines += [f"Previous: the row's mlp / tabular ratio and verdict on `{args['previous']}` (an earlier page of "
+                  "this command), and whether the verdict ('within 10 %') moved; '–': not on that page."]
+    lines += ["", "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
+              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning | engine | ties |"
+              + (" previous | verdict moved |" if previous is not None else ""),
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if previous is not None else "")]
     order = {g: i for i, g in enumerate(GAMES)}
     found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}*/summary.json") if p.parent.parent.name in order
                     and (p.parent.name.endswith("-mlp-seed0") or is_tagged(p.parent.name))),
@@ -240,7 +246,9 @@ def write_docs(args: dict) -> Path:
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
             f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | "
-            f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'tie_tolerance'):g} |")
+            f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'engine')} | "
+            f"{backend_setting(path.parent, 'tie_tolerance'):g} |" + ("" if previous is None else
+                                                                    _previous_cells(previous.get((game, label)), within)))
         name = f"compare_{game}_{method}" + (f"_{tag}" if label != method else "") + ".png"
         curves = {f"{b} ({len(c)} trials)": c for b, c in (("tabular", trial_curves(tab_dir)),
                                                             ("mlp", trial_curves(path.parent)))}
@@ -256,6 +264,34 @@ def write_docs(args: dict) -> Path:
     path = docs / "neural_compare.md"
     dio.write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def read_previous(path: Path) -> dict[tuple[str, str], tuple[str, str]]:
+    """``(game, method) -> (mlp / tabular ratio, within 10 %)`` of the rows of an earlier page of this
+    command (the columns found by their headers, so pages of any version read alike)."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ValueError(f"previous={path} cannot be read: {exc.strerror}") from None
+    rows, header = {}, None
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells[:2] == ["game", "method"]:
+            header = cells
+        elif header is not None and len(cells) == len(header) and not set(cells[0]) <= set("-"):
+            row = dict(zip(header, cells))
+            rows[(row["game"], row["method"])] = (row["mlp / tabular"], row["within 10 %"].strip("*"))
+    if header is None:
+        raise ValueError(f"previous={path} holds no comparison table (a page of python -m deepcq.compare)")
+    return rows
+
+
+def _previous_cells(before: tuple[str, str] | None, within: str) -> str:
+    if before is None:
+        return " – | – |"
+    ratio, verdict = before
+    moved = "no" if verdict == within.strip("*") else f"**{verdict} → {within.strip('*')}**"
+    return f" {ratio} ({verdict}) | {moved} |"
 
 
 def prelearn_game(method: str, game: str, trials: int, extra: list[str], cap: int) -> str:
@@ -287,6 +323,8 @@ KEYS = {
                path=True),
     "docs": Key("outputs/compare/docs", "where the page and its figures go (docs=docs: the committed page)", path=True),
     "pursuit_max_steps": Key(str(PURSUIT_MAX_STEPS), "episode cap of the pursuit runs"),
+    "previous": Key("", "an earlier page of this command (e.g. docs/neural_compare_torch.md): each row's ratio and "
+                        "verdict there printed beside, and whether the verdict moved (empty: none)"),
     **launcher_keys(),
 }
 
@@ -308,9 +346,12 @@ def parse_args(argv: list[str]) -> dict:
     args["out"] = Path(args["out"])
     args["docs"] = Path(args["docs"])
     args["tabular_from"] = Path(args["tabular_from"]) if args["tabular_from"] not in ("", "none") else None
+    if args["previous"]:
+        read_previous(args["previous"])  # refused here, in one line, before anything runs
     return args
 
 
+@interruptible
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if wants_help(argv):
@@ -353,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     skipped = [c for c in todo if c[2] == "mlp" and c[1] not in prelearned]  # only where a prelearning job failed
     failed += [f"error: {m} {g} {b} not run: the prelearning of {g} failed" for m, g, b in skipped]
     todo = [c for c in todo if c not in skipped]
-    todo.sort(key=lambda c: (c[2] != "mlp", c[1] not in ("cmu", "tunnel_to_goal3")))  # the longest first
+    todo.sort(key=_longest_first)
     results = launch(args, executor, _timed,
                      [(m, g, b, args["trials"], str(args["out"]), args["extra"], args["pursuit_max_steps"])
                       for m, g, b in todo],
@@ -375,6 +416,14 @@ def main(argv: list[str] | None = None) -> int:
     for line in failed:
         print(line, file=sys.stderr)
     return 1 if failed else 0
+
+
+def _longest_first(cell: tuple[str, str, str]) -> tuple:
+    """Sort key of the runs ``(method, game, backend)``, the longest first so that two jobs end together:
+    the mlp runs, of them CQ and GCQ on CIT and ISR (their episodes stay long with networks), then CMU and
+    TunnelToGoal3 (the largest mazes)."""
+    method, game, backend = cell
+    return backend != "mlp", not (method in ("cq", "gcq") and game in ("cit", "isr")), game not in ("cmu", "tunnel_to_goal3")
 
 
 def _timed(method, game, backend, trials, out, extra, cap):

@@ -370,6 +370,25 @@ def parse_args(argv: list[str]) -> dict:
     return args
 
 
+#: what a grid command (reproduce, compare) says when Ctrl-C stops it
+INTERRUPTED = ("interrupted: finished runs are kept, each unfinished one resumes from its last checkpoint; rerun the "
+               "same command to continue")
+
+
+def interruptible(main: Callable) -> Callable:
+    """A grid command's ``main`` that answers Ctrl-C with :data:`INTERRUPTED` and exit 130 (the runs'
+    own checkpoints keep their work: docs/reliability.md), not with joblib's traceback."""
+    @functools.wraps(main)
+    def wrapped(argv: list[str] | None = None) -> int:
+        try:
+            return main(argv)
+        except KeyboardInterrupt:
+            print(INTERRUPTED, file=sys.stderr)
+            return 130
+    return wrapped
+
+
+@interruptible
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if wants_help(argv):

@@ -42,7 +42,7 @@ extensions: $(STAMP)
 
 # docs/neural_compare.md: the 44 rows of tabular against mlp at the thesis's protocol, 50 trials each (gpcq
 # on pursuit 5-7 reduced on both sides: docs/neural.md, "The comparison on the compiled engine")
-COMPARE := $(BIN)/python -m deepcq.compare jobs=2 backend.num_threads=1 docs=docs
+COMPARE := $(BIN)/python -m deepcq.compare jobs=2 backend.num_threads=1 docs=docs previous=docs/neural_compare_torch.md
 compare: $(STAMP)
 	$(COMPARE) trials=50 methods=cq,gcq,pcq,gpcq,gpcqbd,gpcqwu games=tunnel_to_goal,isr,cit,tunnel_to_goal3,cmu $(ARGS)
 	$(COMPARE) trials=50 methods=gpcqwu games=pursuit1,pursuit2,pursuit3,pursuit4,pursuit5,pursuit6,pursuit7 $(ARGS)

@@ -58,16 +58,22 @@ def test_an_earlier_page_that_is_not_one_is_refused_in_one_line(tmp_path, capsys
         assert err.startswith("error: previous=") and "\n" not in err
 
 
-def test_ctrl_c_is_one_line_and_exit_130(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("command", ["compare", "reproduce"])
+def test_ctrl_c_is_one_line_and_exit_130(command, tmp_path, capsys, monkeypatch):
     """Ctrl-C while the runs go (joblib would print its traceback): one line, exit 130; the runs keep
     their checkpoints (docs/reliability.md) and the same command resumes them."""
+    from deepcq.studies import reproduce
+
     def interrupt(*_args, **_kw):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(compare, "launch", interrupt)
-    argv = ["methods=gpcq", "games=tunnel_to_goal", "trials=1", "jobs=1", "tabular_from=none",
-            f"out={tmp_path / 'runs'}", f"docs={tmp_path / 'docs'}", f"cache_dir={tmp_path / 'cache'}", *TINY]
-    assert compare.main(argv) == 130
+    module = compare if command == "compare" else reproduce
+    monkeypatch.setattr(module, "launch", interrupt)
+    argv = ["methods=gpcq", "games=tunnel_to_goal", "trials=1", "jobs=1", f"out={tmp_path / 'runs'}",
+            f"cache_dir={tmp_path / 'cache'}", *(o for o in TINY if command == "compare" or not o.startswith("backend."))]
+    if command == "compare":
+        argv += ["tabular_from=none", f"docs={tmp_path / 'docs'}"]
+    assert module.main(argv) == 130
     err = capsys.readouterr().err.strip()
     assert err.startswith("interrupted:") and "rerun the same command" in err and "\n" not in err
 

@@ -16,6 +16,9 @@ methods and trials).  Every invocation that ran something is logged in ``out/com
 90th percentile over trials) and ``DOCS/neural_compare.md``: final mean steps per backend beside
 the thesis's tabular figure, for every mlp run found under ``out`` (the invocations on top).
 ``DOCS`` is ``outputs/compare/docs`` unless ``docs=DIR`` is given (``docs=docs``: the committed page).
+``previous=PAGE`` (an earlier page of this command) prints each row's ratio and verdict there beside the
+new one, and whether the verdict moved.  Ctrl-C stops it with one line (exit 130): the runs keep their
+checkpoints, and the same command resumes them.
 
 ``launcher=submitit_slurm launcher.partition=NAME`` (or ``submitit_local``, with the other
 ``launcher.*`` options of :mod:`deepcq.studies.reproduce`) runs the prelearnings as one Slurm job array,
@@ -207,7 +210,10 @@ def write_docs(args: dict) -> Path:
               f"our tabular mean (|mlp / tabular - 1| <= {WITHIN:.2f}). Budgets are trials x episodes. p: Welch's "
               "t-test of the trials' final means (mlp against tabular); 95 % interval: of the ratio, bootstrapping "
               f"the trials of each backend ({BOOTSTRAP:,} resamples). Truncated: share of the last 100 episodes "
-              "capped, tabular / mlp. Prelearning: the mlp run's `backend.prelearn_engine` (runs made before the "
+              "capped, tabular / mlp. Median trial: the median over trials of a trial's final mean, tabular / mlp (a row "
+              "mean far above it: a few trials settled on long routes). Pairs per agent: augmented pairs at the end of a "
+              "trial, mean over trials, agent by agent (a/b), tabular; mlp. mlp wall: the mlp run's learning time (its "
+              "prelearning cached). Prelearning: the mlp run's `backend.prelearn_engine` (runs made before the "
               "setting existed used the torch engine, the only one then: rerun them with "
               "`backend.prelearn_engine=torch`). Engine: its `backend.engine` (the multi-agent training step; runs made "
               "before the setting existed used torch). Ties: its `backend.tie_tolerance` (0: `Q_k`'s exact argmax; "
@@ -217,9 +223,9 @@ def write_docs(args: dict) -> Path:
         lines += [f"Previous: the row's mlp / tabular ratio and verdict on `{args['previous']}` (an earlier page of "
                   "this command), and whether the verdict ('within 10 %') moved; '–': not on that page."]
     lines += ["", "| game | method | thesis (tabular) | ours: tabular | budget | ours: mlp | budget | mlp / tabular | "
-              "95 % interval | p | within 10 % | truncated | mlp agent-steps/s | prelearning | engine | ties |"
-              + (" previous | verdict moved |" if previous is not None else ""),
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if previous is not None else "")]
+              "95 % interval | p | within 10 % | truncated | median trial | pairs per agent | mlp agent-steps/s | mlp wall | "
+              "prelearning | engine | ties |" + (" previous | verdict moved |" if previous is not None else ""),
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if previous is not None else "")]
     order = {g: i for i, g in enumerate(GAMES)}
     found = sorted((p for p in out.glob(f"*/{run_name('*', 'mlp', 0)}*/summary.json") if p.parent.parent.name in order
                     and (p.parent.name.endswith("-mlp-seed0") or is_tagged(p.parent.name))),
@@ -245,7 +251,8 @@ def write_docs(args: dict) -> Path:
             f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
-            f"{mlp['truncated_share']:.3f} | {mlp['agent_steps_per_s']:,.0f} | "
+            f"{mlp['truncated_share']:.3f} | {_median_trial(tab_dir):.3g} / {_median_trial(path.parent):.3g} | "
+            f"{_pairs(tab)}; {_pairs(mlp)} | {mlp['agent_steps_per_s']:,.0f} | {mlp.get('learn_wall_s', mlp['wall_s']) / 60:.1f} min | "
             f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'engine')} | "
             f"{backend_setting(path.parent, 'tie_tolerance'):g} |" + ("" if previous is None else
                                                                     _previous_cells(previous.get((game, label)), within)))
@@ -284,6 +291,18 @@ def read_previous(path: Path) -> dict[tuple[str, str], tuple[str, str]]:
     if header is None:
         raise ValueError(f"previous={path} holds no comparison table (a page of python -m deepcq.compare)")
     return rows
+
+
+def _median_trial(d: Path) -> float:
+    steps = final_steps(d)
+    return float(np.median(steps.mean(axis=1))) if steps.size else float("nan")
+
+
+def _pairs(summary: dict) -> str:
+    """Augmented pairs per agent at the end of a trial (mean over trials), agent by agent; '–' where the
+    run does not record them (a method without pairs)."""
+    per_agent = summary.get("augmented_per_agent")
+    return "/".join(f"{a['mean']:.3g}" for a in per_agent) if per_agent else "–"
 
 
 def _previous_cells(before: tuple[str, str] | None, within: str) -> str:

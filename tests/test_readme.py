@@ -20,6 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 #: commands too long for the default suite (a minute or more on two cores): ``make test-slow``
 LONG = ("backend=mlp", "outputs/demo/mlp", "make reproduce", "make extensions", "make bench")
+#: the README commands the default suite's test has run in this module's clone
+RAN: set[str] = set()
 #: what a README ``make`` target runs here (``make test`` is what runs this file; the set-up is CI's)
 MAKE = {"make train": "train.py experiment=quick"}
 
@@ -99,6 +101,7 @@ def test_the_readme_commands_run_and_change_no_tracked_file(clone):
     for command in [c for c in commands() if not any(w in c for w in LONG)]:
         proc = run_in(clone, command)
         assert proc.returncode == 0, (command, proc.stderr[-3000:])
+        RAN.add(command)
         if "train.py -m " in command:  # the sweep: every job kept, one line each, one table at its end
             jobs = int(re.search(r"epsilon=([\d.,]+)", command).group(1).count(",")) + 1
             assert proc.stdout.count("done: ") == jobs and f"sweep: {jobs} jobs, best first" in proc.stdout
@@ -113,6 +116,8 @@ def test_the_readme_commands_run_and_change_no_tracked_file(clone):
 
 @pytest.mark.slow
 def test_the_long_readme_commands_run(clone):
-    for command in [c for c in commands() if any(w in c for w in LONG)]:
+    # in the README's order, with the short commands the test above has not run in this clone (a long
+    # command may read what a short one wrote: the curves of outputs/demo/tabular and outputs/demo/mlp)
+    for command in [c for c in commands() if c not in RAN]:
         proc = run_in(clone, command)
         assert proc.returncode == 0, (command, proc.stderr[-3000:])

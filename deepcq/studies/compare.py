@@ -353,10 +353,11 @@ def help_text() -> str:
                     "backend.train_every=16]", __doc__.splitlines()[0], KEYS,
                     writes="run directories under OUT; DOCS/neural_compare.md and DOCS/figures/compare_<game>_<method>"
                            ".png",
-                    takes="about 10 minutes with the defaults on 2 cores, estimated: the mlp runs dominate (4 of them, "
-                          "3 trials each, after one DQN prelearning per game); docs/neural_compare.md records 46.5 min "
-                          "for 50 trials of both methods on 4 mazes. The tabular side is read from make reproduce's "
-                          "outputs when there, else run (seconds a cell)",
+                    takes="a few minutes with the defaults on 2 cores, estimated: the mlp runs dominate (4 of them, "
+                          "3 trials each, after one DQN prelearning per game); at 50 trials an mlp row takes 1-10 "
+                          "minutes of a core (docs/neural_compare.md's 'mlp wall' column; the page lists each "
+                          "invocation's wall time). The tabular side is read from make reproduce's outputs when there, "
+                          "else run (seconds a cell)",
                     more=TAG_RULE)
 
 

@@ -40,11 +40,14 @@ extensions: $(STAMP)
 	$(BIN)/python -m deepcq.extensions escape docs=docs $(ARGS)
 	$(BIN)/python -m deepcq.extensions detector docs=docs $(ARGS)
 
-# docs/neural_compare.md: the 44 rows of tabular against mlp at the thesis's protocol, 50 trials each (gpcq
-# on pursuit 5-7 reduced on both sides: docs/neural.md, "The comparison on the compiled engine")
+# docs/neural_compare.md: the 44 rows of tabular against mlp at the thesis's protocol, 50 trials each, but
+# cq and gcq on CIT (5 trials and a 1,000-step cap: at 50 trials they take hours) and gpcq on pursuit 5-7
+# (5 trials, a 100-step cap), each reduced on both sides (docs/neural.md, "The comparison on the compiled engine")
 COMPARE := $(BIN)/python -m deepcq.compare jobs=2 backend.num_threads=1 docs=docs previous=docs/neural_compare_torch.md
 compare: $(STAMP)
-	$(COMPARE) trials=50 methods=cq,gcq,pcq,gpcq,gpcqbd,gpcqwu games=tunnel_to_goal,isr,cit,tunnel_to_goal3,cmu $(ARGS)
+	$(COMPARE) trials=50 methods=pcq,gpcq,gpcqbd,gpcqwu games=tunnel_to_goal,isr,cit,tunnel_to_goal3,cmu $(ARGS)
+	$(COMPARE) trials=50 methods=cq,gcq games=tunnel_to_goal,isr,tunnel_to_goal3,cmu $(ARGS)
+	$(COMPARE) trials=5 methods=cq,gcq games=cit max_steps=1000 tabular_from=none $(ARGS)
 	$(COMPARE) trials=50 methods=gpcqwu games=pursuit1,pursuit2,pursuit3,pursuit4,pursuit5,pursuit6,pursuit7 $(ARGS)
 	$(COMPARE) trials=50 methods=gpcq games=pursuit1,pursuit2,pursuit3,pursuit4 backend.tie_tolerance=0.5 $(ARGS)
 	$(COMPARE) trials=5 methods=gpcq games=pursuit5,pursuit6,pursuit7 pursuit_max_steps=100 backend.tie_tolerance=0.5 $(ARGS)

@@ -354,7 +354,7 @@ def help_text() -> str:
                     writes="run directories under OUT; DOCS/neural_compare.md and DOCS/figures/compare_<game>_<method>"
                            ".png",
                     takes="a few minutes with the defaults on 2 cores, estimated: the mlp runs dominate (4 of them, "
-                          "3 trials each, after one DQN prelearning per game); at 50 trials an mlp row takes 1-10 "
+                          "3 trials each, after one DQN prelearning per game); at 50 trials an mlp row takes 1-23 "
                           "minutes of a core (docs/neural_compare.md's 'mlp wall' column; the page lists each "
                           "invocation's wall time). The tabular side is read from make reproduce's outputs when there, "
                           "else run (seconds a cell)",

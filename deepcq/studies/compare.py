@@ -252,7 +252,7 @@ def write_docs(args: dict) -> Path:
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
             f"{mlp['truncated_share']:.3f} | {_median_trial(tab_dir):.3g} / {_median_trial(path.parent):.3g} | "
-            f"{_pairs(tab)}; {_pairs(mlp)} | {mlp['agent_steps_per_s']:,.0f} | {mlp.get('learn_wall_s', mlp['wall_s']) / 60:.1f} min | "
+            f"{_pairs(tab)}; {_pairs(mlp)} | {mlp['agent_steps_per_s']:,.0f} | {_learn_minutes(mlp)} | "
             f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'engine')} | "
             f"{backend_setting(path.parent, 'tie_tolerance'):g} |" + ("" if previous is None else
                                                                     _previous_cells(previous.get((game, label)), within)))
@@ -296,6 +296,12 @@ def read_previous(path: Path) -> dict[tuple[str, str], tuple[str, str]]:
 def _median_trial(d: Path) -> float:
     steps = final_steps(d)
     return float(np.median(steps.mean(axis=1))) if steps.size else float("nan")
+
+
+def _learn_minutes(summary: dict) -> str:
+    """The run's learning wall time (its prelearning cached) in minutes; '–' where not recorded."""
+    seconds = summary.get("learn_wall_s", summary.get("wall_s"))
+    return "–" if seconds is None else f"{seconds / 60:.1f} min"
 
 
 def _pairs(summary: dict) -> str:

@@ -213,9 +213,9 @@ def tabulate_networks(w, sizes, act, work, table):
 
 @njit(cache=True)
 def _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
-             q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y):
+             q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y, pairs):
     """``y[m]``: the TD target of network ``g``'s sample ``m``; an empty ``sl2`` marks ``Q_k``'s own samples
-    (wU), which bootstrap from ``Q_k``'s target only, never from a pair."""
+    (wU), which bootstrap from ``Q_k``'s target only, never from a pair.  ``pairs``: ``[M, 2]`` scratch."""
     x, zt, ht = work[0], work[4], work[5]
     M = s2.shape[0]
     nxt = np.empty(M, np.float32)
@@ -230,7 +230,6 @@ def _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_t
             nxt[m] = max(max(row[0], row[1]), max(row[2], row[3]))
     if ip[PESSIMISTIC] and sl2.shape[0] == M:
         if not ip[HARD]:
-            pairs = np.empty((M, 2), np.int64)
             pairs[:, 0], pairs[:, 1] = s2, sl2
             tt = _blocks_forward(t_tgt, t_sizes, toffs, act, pairs, M, n_states, zt, ht)
         for m in range(M):
@@ -329,7 +328,7 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                 s2[m], sl2[m], row[m] = bai[g, m, 3], bai[g, m, 4], bai[g, m, 5]
                 r[m], term[m] = baf[g, m, 0], baf[g, m, 1]
             _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt, aug_tgt,
-                     q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y)
+                     q_tgt_tab, aug_keys, aug_rows, s2, sl2, r, term, work, y, pairs)
             pairs[:, 0], pairs[:, 1] = sk, sl
             U = _distinct(pairs, distinct, where)
             q = _blocks_forward(t_w, t_sizes, toffs, act, distinct, U, n_states, z, h)
@@ -357,7 +356,7 @@ def train_round(n, act, hp, ip, t_sizes, q_sizes, t_w, t_tgt, t_grad, t_m, t_v, 
                     sk[m], a[m], s2[m] = boi[g, m, 0], boi[g, m, 1], boi[g, m, 2]
                     r[m], term[m] = bof[g, m, 0], bof[g, m, 1]
                 _targets(g, b, k, n_states, act, hp, ip, t_sizes, toffs, q_sizes, qoffs, t_tgt, q_tgt, off_tgt,
-                         aug_tgt, q_tgt_tab, aug_keys, aug_rows, s2, no_pairs, r, term, work, y)
+                         aug_tgt, q_tgt_tab, aug_keys, aug_rows, s2, no_pairs, r, term, work, y, pairs)
                 own_s[:, 0] = sk
                 U = _distinct(own_s, own_u, where)
                 pred = _blocks_forward(q_w, q_sizes, qoffs, act, own_u, U, n_states, z, h)

@@ -17,6 +17,8 @@ PRELEARN_ENGINES = ("compiled", "torch")
 #: the multi-agent training step of the CQ family and the baselines: torch (autograd, fused Adam) or compiled
 #: (numba, deepcq.neural.compiled_cq and compiled_baselines; docs/neural.md "Compiled multi-agent engine")
 ENGINES = ("torch", "compiled")
+#: the settings the compiled engine trains with, and their one value it covers (others: refused with it)
+COMPILED_COVERS = (("device", "cpu"), ("features", "onehot"))
 
 
 def default_engine(method: str, features: str, device: str) -> str:
@@ -26,8 +28,11 @@ def default_engine(method: str, features: str, device: str) -> str:
     from deepcq.methods import METHODS
 
     m = METHODS.get(str(method))
-    covered = m is not None and m.family != "deep" and str(features) == "onehot" and str(device) == "cpu"
+    given = {"device": str(device), "features": str(features)}
+    covered = m is not None and m.family != "deep" and all(given[k] == v for k, v in COMPILED_COVERS)
     return "compiled" if covered else "torch"
+
+
 #: settings used only in the multi-agent phase (prelearning uses ``prelearn_train_every``, not ``train_every``);
 #: ``deep`` (the iql/vdn/qmix settings) never prelearns either
 MULTI_AGENT_ONLY = ("train_every", "offset_lr", "aug_offset", "wu_prelearned_share", "wu_lr", "batch_trials", "deep",
@@ -162,7 +167,7 @@ class MLPConfig:
         c.flags(("zero_head", "deterministic"))
         c.buffer_holds_batch()
         if self.engine == "compiled":
-            for name, covered in (("device", "cpu"), ("features", "onehot")):
+            for name, covered in COMPILED_COVERS:
                 if getattr(self, name) != covered:
                     raise ValueError(f"backend.engine=compiled runs backend.{name}={covered} only, not "
                                      f"backend.{name}={getattr(self, name)}; allowed with it: {covered} "

@@ -218,7 +218,7 @@ def write_docs(args: dict) -> Path:
               "`backend.prelearn_engine=torch`). Engine: its `backend.engine` (the multi-agent training step; runs made "
               "before the setting existed used torch). Ties: its `backend.tie_tolerance` (0: `Q_k`'s exact argmax; "
               "docs/neural.md, \"Ties\")."]
-    previous = read_previous(args["previous"]) if args.get("previous") else None
+    previous = args.get("previous_rows")
     if previous is not None:
         lines += [f"Previous: the row's mlp / tabular ratio and verdict on `{args['previous']}` (an earlier page of "
                   "this command), and whether the verdict ('within 10 %') moved; '–': not on that page."]
@@ -245,13 +245,14 @@ def write_docs(args: dict) -> Path:
         t = thesis_steps(thesis, method, game)
         ratio = mlp["steps_mean"] / tab["steps_mean"]
         within = "yes" if abs(ratio - 1.0) <= WITHIN else "**no**"
-        p, (lo, hi) = statistics(final_steps(tab_dir), final_steps(path.parent))
+        tab_steps, mlp_steps = final_steps(tab_dir), final_steps(path.parent)
+        p, (lo, hi) = statistics(tab_steps, mlp_steps)
         lines.append(
             f"| {game} | {label} | {'–' if t is None else f'{t[0]:.3g} ± {t[1]:.3g}'} | "
             f"{tab['steps_mean']:.3g} ± {tab['steps_std']:.3g} | {tab['trials_done']} x {tab['episodes']:,} | "
             f"{mlp['steps_mean']:.3g} ± {mlp['steps_std']:.3g} | {mlp['trials_done']} x {mlp['episodes']:,} | "
             f"{ratio:.2f} | {lo:.2f}-{hi:.2f} | {p:.2g} | {within} | {tab['truncated_share']:.3f} / "
-            f"{mlp['truncated_share']:.3f} | {_median_trial(tab_dir):.3g} / {_median_trial(path.parent):.3g} | "
+            f"{mlp['truncated_share']:.3f} | {_median_trial(tab_steps):.3g} / {_median_trial(mlp_steps):.3g} | "
             f"{_pairs(tab)}; {_pairs(mlp)} | {mlp['agent_steps_per_s']:,.0f} | {_learn_minutes(mlp)} | "
             f"{backend_setting(path.parent, 'prelearn_engine')} | {backend_setting(path.parent, 'engine')} | "
             f"{backend_setting(path.parent, 'tie_tolerance'):g} |" + ("" if previous is None else
@@ -293,8 +294,8 @@ def read_previous(path: Path) -> dict[tuple[str, str], tuple[str, str]]:
     return rows
 
 
-def _median_trial(d: Path) -> float:
-    steps = final_steps(d)
+def _median_trial(steps: np.ndarray) -> float:
+    """The median over trials of a trial's final mean (``steps``: :func:`final_steps`)."""
     return float(np.median(steps.mean(axis=1))) if steps.size else float("nan")
 
 
@@ -372,8 +373,8 @@ def parse_args(argv: list[str]) -> dict:
     args["out"] = Path(args["out"])
     args["docs"] = Path(args["docs"])
     args["tabular_from"] = Path(args["tabular_from"]) if args["tabular_from"] not in ("", "none") else None
-    if args["previous"]:
-        read_previous(args["previous"])  # refused here, in one line, before anything runs
+    # read here, so that a bad page is refused in one line before anything runs
+    args["previous_rows"] = read_previous(args["previous"]) if args["previous"] else None
     return args
 
 
